@@ -1,0 +1,25 @@
+# mrairc-rt default configuration: the paper's stage (Eq. 1), its IRC design (Eqs. 3, 6, 17), MRAIRC with
+# the Eq. 20 adaptation gains, the SIL stage in lockstep, loopback ZeroMQ endpoints.
+# Every key is optional; unknown keys are errors. See mrairc_rt/config.py for the full schema.
+loop:
+  rate_hz: 10000
+  sched_fifo_priority: 80
+  spin_us: 50
+controller:
+  initial: mrairc
+  nominal: {b0: 1.198e6, a1: 110.0, a0: 1.673e6}   # Eq. 1
+  kt: 258.0                                        # Eq. 17 (Eq. 7 only bounds it)
+  reference_discretisation: loop
+  adaptation:
+    law: normalized
+    gamma_d: -8.4e9                                # Eq. 20
+    gamma_t: -1.2e9
+hal:
+  driver: sil
+  safe_u_v: 0.0
+  sil:
+    timing: lockstep
+    load_g: 0
+zmq:
+  command_endpoint: tcp://127.0.0.1:5555
+  telemetry_endpoint: tcp://127.0.0.1:5556

@@ -1,0 +1,250 @@
+"""Configuration: pydantic models (``extra="forbid"``) loaded from YAML, and the builders that turn them
+into the plain objects the RT path uses. Validation happens here, at load/command time, never per tick.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hal.converters import ChainSpec
+from hal.models import EQ1, SecondOrderModel
+from hal.presets import MAX_LOAD_G, LoadRule
+from hal.stage import BoucWen, ExtraMode
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ModelSpec(Strict):
+    """A second-order model, by (sigma2, xi, wn_rad_s) or by Eq. 1's coefficients (b0, a1, a0)."""
+
+    sigma2: float | None = Field(None, gt=0)
+    xi: float | None = Field(None, ge=0, lt=5)
+    wn_rad_s: float | None = Field(None, gt=0)
+    b0: float | None = Field(None, gt=0)
+    a1: float | None = Field(None, ge=0)
+    a0: float | None = Field(None, gt=0)
+
+    @model_validator(mode="after")
+    def _one_form(self) -> "ModelSpec":
+        a = [self.sigma2, self.xi, self.wn_rad_s]
+        b = [self.b0, self.a1, self.a0]
+        if all(x is not None for x in a) == all(x is not None for x in b) or (
+                any(x is not None for x in a) and any(x is not None for x in b)):
+            raise ValueError("give either all of sigma2, xi, wn_rad_s or all of b0, a1, a0")
+        return self
+
+    def model(self) -> SecondOrderModel:
+        if self.sigma2 is not None:
+            return SecondOrderModel(self.sigma2, self.xi, self.wn_rad_s)
+        return SecondOrderModel.from_coefficients(self.b0, self.a1, self.a0)
+
+
+class LoadRuleConfig(Strict):
+    dc_gain: float = Field(EQ1.dc_gain, gt=0)
+    f0_hz: float = Field(205.0, gt=0)
+    peak0_db: float = 18.5
+    f1_hz: float = Field(98.4, gt=0)
+    peak1_db: float = -1.73
+    m1_g: float = Field(1000.0, gt=0)
+
+    @model_validator(mode="after")
+    def _order(self) -> "LoadRuleConfig":
+        if not self.f1_hz < self.f0_hz:
+            raise ValueError("f1_hz must be below f0_hz (a load lowers the resonance)")
+        return self
+
+    def rule(self) -> LoadRule:
+        return LoadRule(**self.model_dump())
+
+
+class PresetConfig(Strict):
+    load_g: float = Field(ge=0, le=MAX_LOAD_G)
+    model: ModelSpec | None = None  # explicit parameters; None = from the load rule
+
+
+class StageConfig(Strict):
+    """The emulated stage's plants: explicit presets, and the rule for every other load."""
+
+    rule: LoadRuleConfig = LoadRuleConfig()
+    presets: tuple[PresetConfig, ...] = (PresetConfig(load_g=0.0, model=ModelSpec(b0=1.198e6, a1=110.0, a0=1.673e6)),
+                                         PresetConfig(load_g=200.0), PresetConfig(load_g=400.0),
+                                         PresetConfig(load_g=800.0), PresetConfig(load_g=1000.0))
+
+    def explicit_models(self) -> dict[float, SecondOrderModel]:
+        return {p.load_g: p.model.model() for p in self.presets if p.model is not None}
+
+    def model_for(self, load_g: float) -> SecondOrderModel:
+        m = self.explicit_models().get(float(load_g))
+        return m if m is not None else self.rule.rule().model(load_g)
+
+    def preset_loads(self) -> list[float]:
+        return sorted(p.load_g for p in self.presets)
+
+
+class ChainConfig(Strict):
+    dac_bits: int = Field(16, ge=2, le=32)
+    dac_min_v: float = 0.0
+    dac_max_v: float = 10.0
+    amp_gain: float = Field(10.0, gt=0)
+    adc_bits: int = Field(16, ge=2, le=32)
+    adc_min_v: float = 0.0
+    adc_max_v: float = 10.0
+    sensor_um_per_v: float = Field(10.0, gt=0)
+
+    def spec(self) -> ChainSpec:
+        return ChainSpec(**self.model_dump())
+
+
+class HysteresisConfig(Strict):
+    alpha: float = Field(0.25, ge=0, le=1)
+    beta: float = Field(0.02, ge=0)
+    gamma: float = 0.005
+
+
+class ExtraModeConfig(Strict):
+    freq_hz: float = Field(gt=0, le=4999)
+    xi: float = Field(0.02, gt=0, lt=1)
+    dc_gain: float = Field(0.02, gt=0)
+
+
+class SilConfig(Strict):
+    timing: Literal["lockstep", "wallclock"] = "lockstep"
+    load_g: float = Field(0.0, ge=0, le=MAX_LOAD_G)
+    quantize: bool = False
+    noise_nm_rms: float = Field(0.0, ge=0, le=1000)
+    seed: int = 0
+    compute_delay_samples: Literal[0, 1] = 1
+    initial_u_v: float = 0.0
+    hysteresis: HysteresisConfig | None = None
+    extra_modes: tuple[ExtraModeConfig, ...] = ()
+
+
+class DspaceConfig(Strict):
+    """dSPACE MicroLabBox-style driver stub (see hal/dspace.py)."""
+
+    board: Literal["emulated", "microlabbox"] = "emulated"
+    dac_channel: int = Field(1, ge=1, le=16)
+    adc_channel: int = Field(1, ge=1, le=24)
+
+
+class HalConfig(Strict):
+    driver: Literal["sil", "dspace"] = "sil"
+    safe_u_v: float = 0.0
+    chain: ChainConfig = ChainConfig()
+    sil: SilConfig = SilConfig()
+    dspace: DspaceConfig = DspaceConfig()
+
+
+class AdaptationConfig(Strict):
+    law: Literal["paper", "normalized"] = "normalized"
+    gamma_d: float = -8.4e9
+    gamma_t: float = -1.2e9
+    rho_d: float = Field(math.inf, gt=0)
+    rho_t: float = Field(math.inf, gt=0)
+    freeze_when_saturated: bool = True
+
+
+class SafeSetConfig(Strict):
+    enabled: bool = True
+    loads_g: tuple[float, ...] = tuple(float(x) for x in range(0, 1501, 100))
+    margin: float = Field(0.8, gt=0, le=1)
+
+
+class LimitsConfig(Strict):
+    kd_min: float = Field(100.0, gt=0)
+    kd_max: float = Field(20000.0, gt=0)
+    kt_min: float = Field(10.0, gt=0)
+    kt_max: float = Field(2000.0, gt=0)
+    kt_kd_max: float | None = Field(None, gt=0)  # None = no product bound (the safe set is exact)
+    safe_set: SafeSetConfig = SafeSetConfig()
+
+    @model_validator(mode="after")
+    def _order(self) -> "LimitsConfig":
+        if not (self.kd_min < self.kd_max and self.kt_min < self.kt_max):
+            raise ValueError("need kd_min < kd_max and kt_min < kt_max")
+        return self
+
+
+class ControllerConfig(Strict):
+    initial: Literal["irc", "mrairc"] = "mrairc"
+    nominal: ModelSpec = ModelSpec(b0=1.198e6, a1=110.0, a0=1.673e6)  # the design model (Eq. 1)
+    d: float | None = Field(None, lt=0)  # None = Eq. 3
+    kd: float | None = Field(None, gt=0)  # None = Eq. 6
+    kt: float = Field(258.0, gt=0)  # the paper's Eq. 17
+    reference_discretisation: Literal["loop", "zoh", "tustin"] = "loop"
+    m_track_a0: float | None = Field(None, gt=0)  # e.g. 3.847e11 to use Eq. 18's printed constant
+    adaptation: AdaptationConfig = AdaptationConfig()
+    limits: LimitsConfig = LimitsConfig()
+
+
+class LoopConfig(Strict):
+    rate_hz: float = Field(10000.0, ge=100, le=100000)
+    sched_fifo_priority: int = Field(80, ge=0, le=99)  # 0 = don't ask for SCHED_FIFO
+    cpu: int | None = Field(None, ge=0)  # CPU to pin the loop to; None = the last CPU
+    spin_us: float = Field(50.0, ge=0, le=1000)
+    lock_memory: bool = True
+    cpu_dma_latency: bool = True
+    ramp_to_safe_s: float = Field(0.2, ge=0, le=10)
+    y_fault_min_um: float = -5.0
+    y_fault_max_um: float = 105.0
+
+
+class ZmqConfig(Strict):
+    command_endpoint: str = "tcp://127.0.0.1:5555"
+    telemetry_endpoint: str = "tcp://127.0.0.1:5556"
+    max_message_bytes: int = Field(65536, ge=256, le=16 * 1024 * 1024)
+    telemetry_block: int = Field(100, ge=1, le=10000)
+    sndhwm: int = Field(10000, ge=10)
+
+
+class ScanDefaults(Strict):
+    freq_hz: float = Field(10.0, gt=0, le=1000)
+    amplitude_um: float = Field(2.0, ge=0, le=100)
+    offset_um: float = Field(10.0, ge=0, le=100)
+    periods: float = Field(5.0, gt=0, le=1e6)
+    hold_s: float = Field(0.2, ge=0, le=60)
+
+
+class Config(Strict):
+    loop: LoopConfig = LoopConfig()
+    controller: ControllerConfig = ControllerConfig()
+    hal: HalConfig = HalConfig()
+    stage: StageConfig = StageConfig()
+    zmq: ZmqConfig = ZmqConfig()
+    scan: ScanDefaults = ScanDefaults()
+
+    @property
+    def ts_s(self) -> float:
+        return 1.0 / self.loop.rate_hz
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+    """Load and validate a YAML config (default: configs/default.yaml); ``overrides`` is a nested dict
+    merged over the file before validation."""
+    p = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except FileNotFoundError:
+        raise FileNotFoundError(f"config file not found: {p}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: top level must be a mapping")
+    if overrides:
+        data = _merge(data, overrides)
+    return Config.model_validate(data)
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

@@ -1,0 +1,58 @@
+"""Reference trajectories y_d (micrometres), built once per scan as arrays (not on the RT path; the loop
+only indexes the prepared list).
+
+* raster: symmetric triangle of frequency ``freq_hz`` and peak-to-peak ``amplitude_um`` about
+  ``offset_um``. It starts at the offset going up (phase 0 = centre), so it joins a hold at the offset
+  without a step: centre -> top at T/4 -> bottom at 3T/4 -> centre at T.
+* the paper's leading hold segment: ``hold_s`` seconds at the raster's start value (0.2 s in the paper).
+* step (to ``offset_um + amplitude_um`` at ``t_step_s``) and sine.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _check(freq_hz: float, amplitude_um: float, duration_s: float) -> None:
+    if not (math.isfinite(freq_hz) and freq_hz > 0):
+        raise ValueError(f"freq_hz must be > 0, got {freq_hz!r}")
+    if not (math.isfinite(amplitude_um) and amplitude_um >= 0):
+        raise ValueError(f"amplitude_um must be >= 0, got {amplitude_um!r}")
+    if not (math.isfinite(duration_s) and duration_s >= 0):
+        raise ValueError(f"duration must be >= 0, got {duration_s!r}")
+
+
+def triangle(phase: np.ndarray) -> np.ndarray:
+    """Unit symmetric triangle: 0 at phase 0, +1 at 1/4, -1 at 3/4 (period 1)."""
+    p = np.mod(phase, 1.0)
+    return np.where(p < 0.25, 4 * p, np.where(p < 0.75, 2 - 4 * p, 4 * p - 4))
+
+
+def raster(ts_s: float, freq_hz: float, amplitude_um: float = 2.0, offset_um: float = 0.0,
+           periods: float = 5.0, hold_s: float = 0.2) -> np.ndarray:
+    """Hold at the offset for ``hold_s``, then ``periods`` triangle periods."""
+    _check(freq_hz, amplitude_um, hold_s)
+    n_hold = int(round(hold_s / ts_s))
+    n_scan = int(round(periods / freq_hz / ts_s))
+    t = np.arange(n_scan) * ts_s
+    return np.concatenate([np.full(n_hold, float(offset_um)),
+                           offset_um + 0.5 * amplitude_um * triangle(freq_hz * t)])
+
+
+def step(ts_s: float, amplitude_um: float, offset_um: float = 0.0, t_step_s: float = 0.0,
+         duration_s: float = 1.0) -> np.ndarray:
+    n = int(round(duration_s / ts_s))
+    k = int(round(t_step_s / ts_s))
+    y = np.full(n, float(offset_um))
+    y[k:] += amplitude_um
+    return y
+
+
+def sine(ts_s: float, freq_hz: float, amplitude_um: float, offset_um: float = 0.0,
+         duration_s: float = 1.0) -> np.ndarray:
+    """Sine of peak-to-peak ``amplitude_um`` starting at the offset going up."""
+    _check(freq_hz, amplitude_um, duration_s)
+    t = np.arange(int(round(duration_s / ts_s))) * ts_s
+    return offset_um + 0.5 * amplitude_um * np.sin(2 * np.pi * freq_hz * t)
