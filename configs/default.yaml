@@ -14,6 +14,8 @@ controller:
     law: normalized
     gamma_d: -8.4e9                                # Eq. 20
     gamma_t: -1.2e9
+    rho_d: 4.6e-5                                  # normalisation (docs/method.md)
+    rho_t: 5.6e-4
 hal:
   driver: sil
   safe_u_v: 0.0

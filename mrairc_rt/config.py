@@ -149,8 +149,10 @@ class AdaptationConfig(Strict):
     law: Literal["paper", "normalized"] = "normalized"
     gamma_d: float = -8.4e9
     gamma_t: float = -1.2e9
-    rho_d: float = Field(math.inf, gt=0)
-    rho_t: float = Field(math.inf, gt=0)
+    # normalisation scales: the RMS of s_d, s_t for a 2 um / 10 Hz raster on the nominal loop (measured);
+    # steps are divided by 1 + (s/rho)^2, so faster/larger scans adapt no faster than that one. inf = off
+    rho_d: float = Field(4.6e-5, gt=0)
+    rho_t: float = Field(5.6e-4, gt=0)
     freeze_when_saturated: bool = True
 
 

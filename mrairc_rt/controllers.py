@@ -192,8 +192,8 @@ class MraircParams:
     law: str = "normalized"  # "paper" | "normalized"
     gamma_d: float = -8.4e9  # Eq. 20
     gamma_t: float = -1.2e9  # Eq. 20
-    rho_d: float = math.inf  # normalisation scale of s_d (um/(1/s)); inf = no normalisation
-    rho_t: float = math.inf
+    rho_d: float = 4.6e-5  # normalisation scale of s_d; inf = no normalisation
+    rho_t: float = 5.6e-4  # normalisation scale of s_t; inf = no normalisation
     freeze_when_saturated: bool = True
 
     def __post_init__(self) -> None:

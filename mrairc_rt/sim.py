@@ -95,3 +95,101 @@ def summarize(log: RunLog, freq_hz: float, periods_metric: float = 2.0,
 
 
 __all__ = ["RunLog", "run", "summarize", "Mrairc", "Irc"]
+
+
+# ---- scenarios: a config + what to run ---------------------------------------------------------------------
+import dataclasses as _dc  # noqa: E402
+
+from mrairc_rt.config import Config  # noqa: E402
+from mrairc_rt.controllers import Limits, MraircParams  # noqa: E402
+from mrairc_rt.references import raster  # noqa: E402
+
+#: "mrairc-paper" is Eqs. 15-16 taken literally: the paper's sensitivity, no normalisation, no projection
+#: (only a huge box so that a diverging run stays finite long enough to be reported).
+CONTROLLERS = ("irc", "mrairc", "mrairc-paper")
+_WIDE = dict(kd_min=-1e12, kd_max=1e12, kt_min=-1e12, kt_max=1e12, kt_kd_max=math.inf, safe=None)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    controller: str = "mrairc"
+    load_g: float = 1000.0
+    freq_hz: float = 10.0
+    amplitude_um: float = 2.0
+    offset_um: float = 10.0
+    hold_s: float = 0.2
+    scan_s: float = 1.0  # raster duration (at least min_periods periods)
+    min_periods: int = 5
+    kd0: float | None = None
+    kt0: float | None = None
+    gamma_d: float | None = None
+    gamma_t: float | None = None
+    noise_nm: float | None = None
+    seed: int | None = None
+    quantize: bool | None = None
+    load_steps: tuple[tuple[float, float], ...] = ()  # (t_s, load_g)
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if not (self.scan_s > 0 and self.hold_s >= 0 and self.freq_hz > 0 and self.amplitude_um >= 0):
+            raise ValueError("need scan_s > 0, hold_s >= 0, freq_hz > 0, amplitude_um >= 0")
+
+    @property
+    def periods(self) -> int:
+        return max(self.min_periods, int(round(self.scan_s * self.freq_hz)))
+
+
+def make_controller(cfg: Config, built, sc: Scenario) -> Irc:
+    """The controller object a scenario runs (the same classes as the daemon's)."""
+    if sc.controller == "irc":
+        return Irc(built.discrete, built.limits, kd=sc.kd0, kt=sc.kt0)
+    p = built.params
+    lim = built.limits
+    if sc.controller == "mrairc-paper":
+        p = _dc.replace(p, law="paper", rho_d=math.inf, rho_t=math.inf)
+        lim = _dc.replace(lim, **_WIDE)
+    if sc.gamma_d is not None:
+        p = _dc.replace(p, gamma_d=sc.gamma_d)
+    if sc.gamma_t is not None:
+        p = _dc.replace(p, gamma_t=sc.gamma_t)
+    return Mrairc(built.discrete, p, lim, kd=sc.kd0, kt=sc.kt0)
+
+
+def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = None) -> tuple[dict, RunLog]:
+    """Run one scenario faster than real time; returns (summary, log). The stage starts at rest at the
+    scan's offset (drive at the equilibrium voltage), the controller bumplessly from there."""
+    from mrairc_rt.build import build, build_hal  # noqa: PLC0415 (avoid an import cycle at module load)
+
+    sil = cfg.hal.sil
+    over = {}
+    if sc.noise_nm is not None:
+        over["noise_nm_rms"] = sc.noise_nm
+    if sc.seed is not None:
+        over["seed"] = sc.seed
+    if sc.quantize is not None:
+        over["quantize"] = sc.quantize
+    dc = cfg.stage.model_for(sc.load_g).dc_gain
+    u0 = sc.offset_um / dc
+    over["initial_u_v"] = u0
+    over["timing"] = "lockstep"
+    cfg = cfg.model_copy(update={"hal": cfg.hal.model_copy(update={"driver": "sil",
+                                                                    "sil": sil.model_copy(update=over)})})
+    built = built or build(cfg)
+    hal = build_hal(cfg, load_g=sc.load_g)
+    hal.configure()
+    hal.activate()
+    ts = cfg.ts_s
+    if y_d is None:
+        y_d = raster(ts, sc.freq_hz, sc.amplitude_um, sc.offset_um, sc.periods, sc.hold_s)
+    ctrl = make_controller(cfg, built, sc)
+    ctrl.reset(hal.read(), u0, float(y_d[0]))
+    events = {int(round(t / ts)): g for t, g in sc.load_steps}
+    log = run(ctrl, hal, y_d, events=events, diverge_um=max(2.0, 5 * sc.amplitude_um))
+    hal.deactivate()
+    hal.close()
+    out = summarize(log, sc.freq_hz)
+    out.update({"controller": sc.controller, "load_g": sc.load_g, "freq_hz": sc.freq_hz,
+                "amplitude_um": sc.amplitude_um, "offset_um": sc.offset_um, "duration_s": len(y_d) * ts,
+                "samples": len(log.y)})
+    return out, log
