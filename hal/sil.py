@@ -116,7 +116,9 @@ class SilStage(HardwareInterface):
             n = (now - self._t_last_ns) // self._period_ns
             if n < 1:
                 n = 1
-            self._t_last_ns += n * self._period_ns
+            # never let the emulated clock run ahead of real time (fast back-to-back writes would build a
+            # lead that later hides a real overrun)
+            self._t_last_ns = min(self._t_last_ns + n * self._period_ns, now)
             if n > self.max_catchup_periods:  # a multi-second freeze: don't integrate for minutes
                 self._t_last_ns = now
                 n = self.max_catchup_periods
