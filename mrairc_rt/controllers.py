@@ -163,14 +163,18 @@ class Irc:
         v = yt + y_um + self.d * self.u
         u = self.u + ts * self.kd * v
         lim = self.lim
+        # conditional integration: while the drive is at a limit, the tracking integrator is held only when
+        # the error pushes further into that limit (holding it regardless latches the drive at the rail)
         if u > lim.u_max_v:
             u = lim.u_max_v
             self.saturated = True
-            yt = self.y_track  # conditional integration: don't wind up the tracking integrator
+            if e2 > 0.0:
+                yt = self.y_track
         elif u < lim.u_min_v:
             u = lim.u_min_v
             self.saturated = True
-            yt = self.y_track
+            if e2 < 0.0:
+                yt = self.y_track
         else:
             self.saturated = False
         self.y_track = yt

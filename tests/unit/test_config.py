@@ -1,0 +1,195 @@
+"""Unit tests of mrairc_rt/config.py: every shipped YAML loads and builds, the schema rejects unknown keys and
+out-of-range values with messages that name the field, and the stage presets are the paper's plants."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pydantic
+import pytest
+
+from mrairc_rt.build import build, build_hal
+from mrairc_rt.config import CONFIG_DIR, Config, ModelSpec, StageConfig, load_config
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = sorted((REPO / "configs").glob("*.yaml"))
+
+
+def test_config_dir_is_the_repo_configs():
+    assert CONFIG_DIR.resolve() == (REPO / "configs").resolve()
+    assert len(CONFIGS) >= 1
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
+def test_every_config_loads_and_builds(path):
+    cfg = load_config(path)
+    assert isinstance(cfg, Config)
+    if cfg.hal.driver == "dspace" and not (REPO / "hal" / "dspace.py").exists():
+        pytest.importorskip("hal.dspace")
+    b = build(cfg)
+    assert b.discrete.ts_s == pytest.approx(1.0 / cfg.loop.rate_hz)
+    assert b.design.kt == cfg.controller.kt
+    assert b.limits.u_max_v == pytest.approx(cfg.hal.chain.dac_max_v * cfg.hal.chain.amp_gain)
+    if cfg.hal.driver == "sil":
+        hal = build_hal(cfg)
+        assert hal.ts_s == pytest.approx(cfg.ts_s)
+
+
+def test_default_config_is_the_paper_design():
+    cfg = load_config()
+    assert cfg.ts_s == pytest.approx(1e-4)
+    b = build(cfg)
+    # Eq. 3 / 6 / 17 by hand: d = -2 b0/a0, kt = 258
+    assert b.design.d == pytest.approx(-2 * 1.198e6 / 1.673e6, rel=1e-12)
+    assert b.design.kd == pytest.approx(1074.0, abs=0.1)
+    assert b.design.kt == 258.0
+    assert (b.params.gamma_d, b.params.gamma_t) == (-8.4e9, -1.2e9)  # Eq. 20
+    assert b.discrete.method == "loop"
+
+
+def _write(tmp_path, text, name="c.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_unknown_key_names_the_field(tmp_path):
+    p = _write(tmp_path, "loop: {rate_hz: 10000}\n")
+    with pytest.raises(pydantic.ValidationError) as ei:
+        load_config(p, overrides={"controller": {"kx": 1}})
+    assert "kx" in str(ei.value)
+    assert ("controller", "kx") in [tuple(e["loc"]) for e in ei.value.errors()]
+
+
+def test_unknown_key_in_file_names_the_field(tmp_path):
+    p = _write(tmp_path, "hal:\n  sil:\n    lod_g: 3\n")
+    with pytest.raises(pydantic.ValidationError, match="lod_g"):
+        load_config(p)
+
+
+@pytest.mark.parametrize("override,field", [
+    ({"loop": {"rate_hz": -1}}, "rate_hz"),
+    ({"hal": {"sil": {"load_g": 2000}}}, "load_g"),
+    ({"controller": {"kt": 0}}, "kt"),
+    ({"zmq": {"telemetry_block": 0}}, "telemetry_block"),
+    ({"controller": {"d": 0.5}}, "d"),
+    ({"controller": {"limits": {"kd_min": 5000, "kd_max": 100}}}, "limits"),
+    ({"stage": {"rule": {"f1_hz": 300.0}}}, "rule"),
+])
+def test_out_of_range_values_name_the_field(tmp_path, override, field):
+    p = _write(tmp_path, "{}\n")
+    with pytest.raises(pydantic.ValidationError) as ei:
+        load_config(p, overrides=override)
+    locs = [e["loc"] for e in ei.value.errors()]
+    assert any(loc[-1] == field for loc in locs), locs
+    assert field in str(ei.value)
+
+
+def test_model_spec_both_forms_rejected(tmp_path):
+    p = _write(tmp_path, "{}\n")
+    both = {"b0": 1.198e6, "a1": 110.0, "a0": 1.673e6, "sigma2": 1.198e6, "xi": 0.04, "wn_rad_s": 1293.0}
+    with pytest.raises(pydantic.ValidationError) as ei:
+        load_config(p, overrides={"controller": {"nominal": both}})
+    assert "nominal" in str(ei.value)
+    assert "either" in str(ei.value)
+    with pytest.raises(pydantic.ValidationError, match="either"):
+        ModelSpec(**both)
+    with pytest.raises(pydantic.ValidationError):
+        ModelSpec(b0=1.0, a1=1.0)  # incomplete
+    with pytest.raises(pydantic.ValidationError):
+        ModelSpec(b0=1.0, a1=1.0, a0=1.0, xi=0.1)  # mixed
+    with pytest.raises(pydantic.ValidationError):
+        ModelSpec()
+
+
+def test_model_spec_forms_agree():
+    a = ModelSpec(b0=1.198e6, a1=110.0, a0=1.673e6).model()
+    wn = math.sqrt(1.673e6)
+    b = ModelSpec(sigma2=1.198e6, xi=110.0 / (2 * wn), wn_rad_s=wn).model()
+    np.testing.assert_allclose(a.den, b.den, rtol=1e-12)
+    np.testing.assert_allclose(a.num, b.num, rtol=1e-12)
+
+
+def test_non_mapping_yaml_gives_clear_error(tmp_path):
+    p = _write(tmp_path, "- 1\n- 2\n")
+    with pytest.raises(ValueError, match="mapping") as ei:
+        load_config(p)
+    assert str(p) in str(ei.value)
+
+
+def test_empty_yaml_is_the_defaults(tmp_path):
+    p = _write(tmp_path, "")
+    assert load_config(p) == Config()
+
+
+def test_missing_file_names_the_path(tmp_path):
+    p = tmp_path / "nope" / "missing.yaml"
+    with pytest.raises(FileNotFoundError) as ei:
+        load_config(p)
+    assert str(p) in str(ei.value)
+
+
+def test_config_is_frozen():
+    cfg = Config()
+    with pytest.raises(pydantic.ValidationError):
+        cfg.loop.rate_hz = 5.0
+
+
+def test_overrides_merge_deeply(tmp_path):
+    p = _write(tmp_path, "hal:\n  sil: {load_g: 400, quantize: true}\n")
+    cfg = load_config(p, overrides={"hal": {"sil": {"load_g": 800}}})
+    assert cfg.hal.sil.load_g == 800.0 and cfg.hal.sil.quantize is True
+
+
+# --------------------------------------------------------------------------------------------------------
+# stage presets
+
+
+def _bode_peak(model, f_lo=1.0, f_hi=1000.0, n=400_001):
+    """Peak of |G(j 2 pi f)| on a dense linear grid (0.0025 Hz), from the model's polynomial coefficients."""
+    f = np.linspace(f_lo, f_hi, n)
+    s = 2j * np.pi * f
+    num, den = model.num, model.den
+    mag = np.abs(np.polyval(num, s) / np.polyval(den, s))
+    i = int(np.argmax(mag))
+    return f[i], 20 * np.log10(mag[i])
+
+
+def test_default_stage_presets():
+    st = StageConfig()
+    assert st.preset_loads() == [0.0, 200.0, 400.0, 800.0, 1000.0]
+    m0 = st.model_for(0)
+    np.testing.assert_allclose(m0.num, [1.198e6], rtol=1e-15)
+    np.testing.assert_allclose(m0.den, [1.0, 110.0, 1.673e6], rtol=1e-14)
+    assert list(st.explicit_models()) == [0.0]
+
+
+def test_presets_yaml_matches_defaults():
+    cfg = load_config(REPO / "configs" / "presets.yaml")
+    assert cfg.stage.preset_loads() == StageConfig().preset_loads()
+    for load in (0.0, 200.0, 400.0, 800.0, 1000.0):
+        a, b = cfg.stage.model_for(load), StageConfig().model_for(load)
+        np.testing.assert_allclose(a.den, b.den, rtol=1e-7)
+        np.testing.assert_allclose(a.num, b.num, rtol=1e-7)
+
+
+@pytest.mark.parametrize("load,f_peak,db_peak", [(0, 205.0, 18.5), (1000, 98.4, -1.73)])
+def test_preset_bode_peaks_are_the_papers(load, f_peak, db_peak):
+    f, db = _bode_peak(StageConfig().model_for(load))
+    assert f == pytest.approx(f_peak, rel=0.01)
+    assert db == pytest.approx(db_peak, abs=0.2)
+
+
+def test_intermediate_presets_between_end_points():
+    st = StageConfig()
+    peaks = [_bode_peak(st.model_for(m)) for m in (0, 200, 400, 800, 1000)]
+    fs = [p[0] for p in peaks]
+    dbs = [p[1] for p in peaks]
+    assert all(a > b for a, b in zip(fs, fs[1:]))  # resonance moves down with load
+    assert all(a > b for a, b in zip(dbs, dbs[1:]))  # and its peak gets lower
+    # low-frequency gain unchanged ("minor changes"): DC gain of every preset = Eq. 1's b0/a0
+    for m in (200, 400, 800, 1000):
+        mod = st.model_for(m)
+        assert mod.num[0] / mod.den[-1] == pytest.approx(1.198e6 / 1.673e6, rel=1e-6)
