@@ -10,7 +10,8 @@ from hal.base import HardwareInterface
 from hal.sil import SilStage
 from hal.stage import BoucWen, ExtraMode
 from mrairc_rt.config import Config
-from mrairc_rt.controllers import Irc, Limits, Mrairc, MraircParams
+from hal.stage import zoh_second_order
+from mrairc_rt.controllers import GainSchedule, Irc, Limits, LoadBank, Mmst, Mrairc, MraircParams, modal_form
 from mrairc_rt.design import IrcDesign, design_irc
 from mrairc_rt.discrete import DiscreteDesign, discretise
 from mrairc_rt.safe_set import SafeSet, compute_safe_set
@@ -22,6 +23,7 @@ class Built:
     discrete: DiscreteDesign
     limits: Limits
     params: MraircParams
+    mmst: bool = False
 
 
 def build_design(cfg: Config) -> IrcDesign:
@@ -47,14 +49,41 @@ def build(cfg: Config) -> Built:
                  kt_min=lc.kt_min, kt_max=lc.kt_max,
                  kt_kd_max=math.inf if lc.kt_kd_max is None else lc.kt_kd_max, safe=build_safe_set(cfg, des))
     a = c.adaptation
-    params = MraircParams(law=a.law, gamma_d=a.gamma_d, gamma_t=a.gamma_t, rho_d=a.rho_d, rho_t=a.rho_t,
-                          freeze_when_saturated=a.freeze_when_saturated)
-    return Built(des, dd, lim, params)
+    params = MraircParams(law="normalized" if a.law == "mmst" else a.law, gamma_d=a.gamma_d, gamma_t=a.gamma_t,
+                          rho_d=a.rho_d, rho_t=a.rho_t, freeze_when_saturated=a.freeze_when_saturated,
+                          kd_error=a.kd_error)
+    return Built(des, dd, lim, params, a.law == "mmst")
+
+
+def build_bank(cfg: Config) -> LoadBank:
+    m = cfg.controller.mmst
+    pr = []
+    for load in m.bank_loads_g:
+        g = cfg.stage.model_for(load)
+        pr.append(modal_form(*zoh_second_order(g.sigma2, 2 * g.xi * g.wn_rad_s, g.wn_rad_s**2, cfg.ts_s)))
+    return LoadBank(m.bank_loads_g, tuple(pr), cfg.ts_s, m.tau_s, m.spread_floor_um2, m.hysteresis)
+
+
+def build_schedule(cfg: Config) -> GainSchedule:
+    s = cfg.controller.mmst.load_schedule()
+    return GainSchedule(s.loads_g, s.freqs_hz, s.kd, s.kt)
+
+
+def make_mrairc(cfg: Config, b: Built, params: MraircParams | None = None, limits: Limits | None = None,
+                kd: float | None = None, kt: float | None = None, mmst: bool | None = None) -> Mrairc:
+    """The configured adaptive controller (MIT-rule MRAIRC, or its MMST form)."""
+    params = params or b.params
+    limits = limits or b.limits
+    if b.mmst if mmst is None else mmst:
+        m = cfg.controller.mmst
+        return Mmst(b.discrete, params, limits, build_bank(cfg), build_schedule(cfg), kd=kd, kt=kt,
+                    decide_every=m.decide_every, gain_slew_s=m.gain_slew_s)
+    return Mrairc(b.discrete, params, limits, kd=kd, kt=kt)
 
 
 def build_controllers(cfg: Config, built: Built | None = None) -> dict[str, Irc]:
     b = built or build(cfg)
-    return {"irc": Irc(b.discrete, b.limits), "mrairc": Mrairc(b.discrete, b.params, b.limits)}
+    return {"irc": Irc(b.discrete, b.limits), "mrairc": make_mrairc(cfg, b)}
 
 
 def build_hal(cfg: Config, load_g: float | None = None) -> HardwareInterface:

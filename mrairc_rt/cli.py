@@ -114,7 +114,10 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-nm", type=_nonneg("--noise-nm"), default=None, help="sensor noise, nm RMS")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--quantize", action="store_true", default=None, help="16-bit DAC/ADC quantisation on")
-    p.add_argument("--load-step", type=_load_step, action="append", default=[], metavar="T_S:LOAD_G")
+    p.add_argument("--load-step", type=_load_step, action="append", default=[], metavar="T_S:LOAD_G",
+                   help="a live load change at T_S seconds (repeatable)")
+    p.add_argument("--second-mode-hz", type=_positive("--second-mode-hz"), default=None,
+                   help="add an unmodelled second resonance to the stage at this frequency")
 
 
 def cmd_simulate(args) -> int:
@@ -125,7 +128,7 @@ def cmd_simulate(args) -> int:
                   amplitude_um=args.amplitude_um, offset_um=args.offset_um, hold_s=args.hold_s,
                   scan_s=args.duration_s, kd0=args.kd0, kt0=args.kt0, gamma_d=args.gamma_d, gamma_t=args.gamma_t,
                   noise_nm=args.noise_nm, seed=args.seed, quantize=args.quantize,
-                  load_steps=tuple(args.load_step))
+                  load_steps=tuple(args.load_step), second_mode_hz=args.second_mode_hz)
     t0 = time.perf_counter()
     out, _ = simulate(cfg, sc)
     out["wall_s"] = time.perf_counter() - t0
@@ -135,6 +138,21 @@ def cmd_simulate(args) -> int:
         for k, v in out.items():
             print(f"{k:>16}: {v}")
     return 0 if out["stable"] else 3
+
+
+# ---- oracle -----------------------------------------------------------------------------------------------------
+def cmd_oracle(args) -> int:
+    from mrairc_rt.oracle import oracle
+    from mrairc_rt.sim import Scenario
+
+    cfg = load_config(args.config)
+    sc = Scenario(controller="irc", load_g=args.load_g, freq_hz=args.freq_hz, amplitude_um=args.amplitude_um,
+                  offset_um=args.offset_um, scan_s=args.duration_s)
+    t0 = time.perf_counter()
+    out = oracle(cfg, sc)
+    out["wall_s"] = time.perf_counter() - t0
+    print(_json(out) if args.json else "\n".join(f"{k:>12}: {v}" for k, v in out.items()))
+    return 0
 
 
 # ---- reproduce --------------------------------------------------------------------------------------------------
@@ -147,6 +165,11 @@ def cmd_reproduce(args) -> int:
         DOCS_RESULTS.parent.mkdir(parents=True, exist_ok=True)
         DOCS_RESULTS.write_text(to_markdown(res))
         sys.stderr.write(f"[reproduce] table written to {DOCS_RESULTS}\n")
+    if args.plots:
+        from mrairc_rt.plots import write_plots
+
+        for path in write_plots(cfg, res, args.plots):
+            sys.stderr.write(f"[reproduce] wrote {path}\n")
     if args.json:
         print(_json(res))
     else:
@@ -188,10 +211,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("simulate", cmd_simulate, "one faster-than-real-time scenario")
     _scenario_args(p)
     p.add_argument("--json", action="store_true")
+    p = add("oracle", cmd_oracle, "best fixed-gain IRC for a scenario (numerical search)")
+    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0)
+    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0)
+    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0)
+    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0)
+    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0)
+    p.add_argument("--json", action="store_true")
     p = add("reproduce", cmd_reproduce, "the paper's Figs. 6, 7, 9 in simulation")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--no-write", action="store_true", help="don't write docs/results.md")
+    p.add_argument("--plots", default=None, metavar="DIR", help="write the figures as PNGs into DIR "
+                                                                "(needs matplotlib: pip install 'mrairc-rt[plots]')")
 
     pb = sub.add_parser("bench", help="benchmarks (timing is measured here, never asserted in tests)")
     bsub = pb.add_subparsers(dest="bench", required=True)
@@ -203,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reproduce", action="store_true")
     p.set_defaults(fn=cmd_bench_sim)
     for name, module, help_, parent in (("loop", "mrairc_rt.bench_loop", "the 10 kHz loop vs cyclictest", bsub),
+                                        ("tune", "mrairc_rt.tune", "choose the adaptation's free parameters by "
+                                                                   "search over envelope scenarios", sub),
                                         ("daemon", "mrairc_rt.daemon", "the 10 kHz controller daemon", sub),
                                         ("record", "mrairc_rt.recorder", "record the telemetry stream", sub)):
         p = parent.add_parser(name, help=help_)
@@ -211,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
         except ModuleNotFoundError as e:  # pragma: no cover - only while a module is missing
             p.set_defaults(fn=lambda a, e=e: (print(f"not available: {e}", file=sys.stderr), 2)[1])
             continue
+        if "--config" not in p._option_string_actions:
+            p.add_argument("--config", default=None, help="YAML config (default configs/default.yaml)")
         p.set_defaults(fn=_delegate(module))
     return ap
 

@@ -146,7 +146,7 @@ class HalConfig(Strict):
 
 
 class AdaptationConfig(Strict):
-    law: Literal["paper", "normalized"] = "normalized"
+    law: Literal["paper", "normalized", "mmst"] = "normalized"
     gamma_d: float = -8.4e9
     gamma_t: float = -1.2e9
     # normalisation scales: the RMS of s_d, s_t for a 2 um / 10 Hz raster on the nominal loop (measured);
@@ -154,6 +154,62 @@ class AdaptationConfig(Strict):
     rho_d: float = Field(4.6e-5, gt=0)
     rho_t: float = Field(5.6e-4, gt=0)
     freeze_when_saturated: bool = True
+    kd_error: Literal["eps1", "eps2"] = "eps1"
+
+
+class ScheduleConfig(Strict):
+    """Gains (kd, kt) over (load, scan frequency): written by ``mrairc-rt tune``."""
+
+    loads_g: tuple[float, ...]
+    freqs_hz: tuple[float, ...]
+    kd: tuple[tuple[float, ...], ...]
+    kt: tuple[tuple[float, ...], ...]
+    note: str = ""
+
+    @model_validator(mode="after")
+    def _shape(self) -> "ScheduleConfig":
+        if list(self.loads_g) != sorted(set(self.loads_g)) or list(self.freqs_hz) != sorted(set(self.freqs_hz)):
+            raise ValueError("loads_g and freqs_hz must be strictly increasing")
+        if any(f <= 0 for f in self.freqs_hz) or any(g < 0 for g in self.loads_g):
+            raise ValueError("freqs_hz must be > 0 and loads_g >= 0")
+        for name in ("kd", "kt"):
+            tab = getattr(self, name)
+            if len(tab) != len(self.loads_g) or any(len(r) != len(self.freqs_hz) for r in tab):
+                raise ValueError(f"{name} must be a len(loads_g) x len(freqs_hz) table")
+            if any(not (v > 0 and math.isfinite(v)) for r in tab for v in r):
+                raise ValueError(f"{name} entries must be finite and > 0")
+        return self
+
+
+class MmstConfig(Strict):
+    """Multiple models, switching and tuning (law: mmst): see controllers.Mmst and docs/method.md."""
+
+    bank_loads_g: tuple[float, ...] = tuple(float(x) for x in range(0, 1501, 150))
+    tau_s: float = Field(0.2, gt=0, le=10)
+    decide_every: int = Field(50, ge=1, le=100000)
+    gain_slew_s: float = Field(0.02, ge=0, le=10)
+    hysteresis: float = Field(0.1, ge=0, lt=1)
+    spread_floor_um2: float = Field(1e-8, ge=0)
+    schedule: ScheduleConfig | None = None  # inline; else read from schedule_file
+    schedule_file: str = "schedule.yaml"  # relative to the configs/ directory unless absolute
+
+    @model_validator(mode="after")
+    def _bank(self) -> "MmstConfig":
+        if len(self.bank_loads_g) < 2 or list(self.bank_loads_g) != sorted(set(self.bank_loads_g)):
+            raise ValueError("bank_loads_g needs at least two strictly increasing loads")
+        if any(not 0 <= g <= MAX_LOAD_G for g in self.bank_loads_g):
+            raise ValueError(f"bank_loads_g must lie in [0, {MAX_LOAD_G:g}]")
+        return self
+
+    def load_schedule(self) -> ScheduleConfig:
+        if self.schedule is not None:
+            return self.schedule
+        p = Path(self.schedule_file)
+        p = p if p.is_absolute() else CONFIG_DIR / p
+        if not p.exists():
+            raise FileNotFoundError(f"gain schedule not found: {p} (write one with `mrairc-rt tune`)")
+        data = yaml.safe_load(p.read_text()) or {}
+        return ScheduleConfig.model_validate(data.get("schedule", data))
 
 
 class SafeSetConfig(Strict):
@@ -186,6 +242,7 @@ class ControllerConfig(Strict):
     reference_discretisation: Literal["loop", "zoh", "tustin"] = "loop"
     m_track_a0: float | None = Field(None, gt=0)  # e.g. 3.847e11 to use Eq. 18's printed constant
     adaptation: AdaptationConfig = AdaptationConfig()
+    mmst: MmstConfig = MmstConfig()
     limits: LimitsConfig = LimitsConfig()
 
 

@@ -154,6 +154,31 @@ class Irc:
         self.y_m1, self.y_m2, self.eps1, self.eps2 = other.y_m1, other.y_m2, other.eps1, other.eps2
         self.saturated = other.saturated
 
+    def _project(self, kd: float, kt: float) -> tuple[float, float]:
+        """Projection onto the box, then onto kt*kd <= kt_kd_max, then onto the computed stable set
+        (kt gives way: it is the slower loop). RT path."""
+        lim = self.lim
+        if kd > lim.kd_max:
+            kd = lim.kd_max
+        elif kd < lim.kd_min:
+            kd = lim.kd_min
+        if kt > lim.kt_max:
+            kt = lim.kt_max
+        elif kt < lim.kt_min:
+            kt = lim.kt_min
+        if kt * kd > lim.kt_kd_max:
+            kt = lim.kt_kd_max / kd
+        safe = lim.safe
+        if safe is not None:
+            if kd > safe.kd_max:
+                kd = safe.kd_max
+            elif kd < safe.kd_min:
+                kd = safe.kd_min
+            ktl = safe.kt_limit(kd)
+            if kt > ktl:
+                kt = ktl
+        return kd, kt
+
     # ---- RT path ----------------------------------------------------------------------------------------------
     def update(self, y_um: float, y_d_um: float) -> float:
         """One sample of the IRC law; returns the drive voltage u_v to write."""
@@ -199,8 +224,11 @@ class MraircParams:
     rho_d: float = 4.6e-5  # normalisation scale of s_d; inf = no normalisation
     rho_t: float = 5.6e-4  # normalisation scale of s_t; inf = no normalisation
     freeze_when_saturated: bool = True
+    kd_error: str = "eps1"  # "eps1": kd follows M_damp (the paper); "eps2": kd follows M_track too
 
     def __post_init__(self) -> None:
+        if self.kd_error not in ("eps1", "eps2"):
+            raise ValueError(f"kd_error must be 'eps1' or 'eps2', got {self.kd_error!r}")
         if self.law not in ("paper", "normalized"):
             raise ValueError(f"law must be 'paper' or 'normalized', got {self.law!r}")
         for name in ("gamma_d", "gamma_t"):
@@ -215,13 +243,15 @@ class Mrairc(Irc):
     """MRAIRC (Fig. 5): the IRC law with kd, kt adapted by the MIT rule."""
 
     name = "mrairc"
-    __slots__ = ("p", "_fd", "_ft", "s_d", "s_t", "adapting", "_exact", "_inv_rd2", "_inv_rt2")
+    __slots__ = ("p", "_fd", "_ft", "_fs", "s_d", "s_t", "adapting", "_exact", "_inv_rd2", "_inv_rt2", "_e2d")
 
     def __init__(self, dd: DiscreteDesign, params: MraircParams = MraircParams(), limits: Limits = Limits(),
                  kd: float | None = None, kt: float | None = None) -> None:
         self.p = params
         self._fd = Iir(dd.f_damp)
         self._ft = Iir(dd.f_track0)
+        self._fs = Iir(dd.m_track)  # for the eps2 sensitivity of kd: (1 - M_track)[F_d[v]]
+        self._e2d = params.kd_error == "eps2"
         self._exact = params.law == "normalized"
         self._inv_rd2 = 0.0 if math.isinf(params.rho_d) else 1.0 / params.rho_d**2
         self._inv_rt2 = 0.0 if math.isinf(params.rho_t) else 1.0 / params.rho_t**2
@@ -234,17 +264,20 @@ class Mrairc(Irc):
         super().reset(y_um, u_v, y_d_um)
         self._fd.reset_steady(self.v if self._exact else self.e1)
         self._ft.reset_steady(self.e2)
-        self.s_d = self._fd.y
+        self._fs.reset_steady(self._fd.y)
+        self.s_d = self._fd.y - (self._fs.y if self._e2d else 0.0)
         self.s_t = self.kd * self._ft.y
 
     def take_over(self, other: Irc) -> None:
         super().take_over(other)
-        if isinstance(other, Mrairc) and other._exact == self._exact:
-            self._fd.s[:] = other._fd.s
-            self._ft.s[:] = other._ft.s
+        if isinstance(other, Mrairc) and other._exact == self._exact and other._fd.a == self._fd.a:
+            for mine, theirs in ((self._fd, other._fd), (self._ft, other._ft), (self._fs, other._fs)):
+                mine.s[:] = theirs.s
+                mine.y = theirs.y
         else:
             self._fd.reset_steady(self.v if self._exact else self.e1)
             self._ft.reset_steady(self.e2)
+            self._fs.reset_steady(self._fd.y)
         self.kd, self.kt = other.kd, other.kt
 
     def reset_gains(self) -> None:
@@ -254,6 +287,11 @@ class Mrairc(Irc):
     def update(self, y_um: float, y_d_um: float) -> float:
         u = Irc.update(self, y_um, y_d_um)
         s_d = self._fd.step(self.v if self._exact else self.e1)
+        if self._e2d:
+            s_d -= self._fs.step(s_d)
+            eps_d = self.eps2
+        else:
+            eps_d = self.eps1
         s_t0 = self._ft.step(self.e2)
         kd = self.kd
         s_t = kd * s_t0
@@ -262,30 +300,201 @@ class Mrairc(Irc):
         if self.adapting and not (self.saturated and self.p.freeze_when_saturated):
             p = self.p
             ts = self.ts_s
-            kd += ts * p.gamma_d * self.eps1 * s_d / (1.0 + s_d * s_d * self._inv_rd2)
+            kd += ts * p.gamma_d * eps_d * s_d / (1.0 + s_d * s_d * self._inv_rd2)
             kt = self.kt + ts * p.gamma_t * self.eps2 * s_t / (1.0 + s_t * s_t * self._inv_rt2)
-            lim = self.lim
-            # projection onto the box, then onto kt*kd <= kt_kd_max (kt gives way: it is the slower loop)
-            if kd > lim.kd_max:
-                kd = lim.kd_max
-            elif kd < lim.kd_min:
-                kd = lim.kd_min
-            if kt > lim.kt_max:
-                kt = lim.kt_max
-            elif kt < lim.kt_min:
-                kt = lim.kt_min
-            if kt * kd > lim.kt_kd_max:
-                kt = lim.kt_kd_max / kd
-            safe = lim.safe
-            if safe is not None:
-                if kd > safe.kd_max:
-                    kd = safe.kd_max
-                elif kd < safe.kd_min:
-                    kd = safe.kd_min
-                ktl = safe.kt_limit(kd)
-                if kt > ktl:
-                    kt = ktl
+            kd, kt = self._project(kd, kt)
             if kd == kd and kt == kt:  # NaN guard: never let a NaN into the gains
                 self.kd = kd
                 self.kt = kt
         return u
+
+
+# ---- multiple models, switching and tuning (MMST) ---------------------------------------------------------------
+class LoadBank:
+    """A bank of output predictors, one per load of the identified family (the paper's Step 1 identifies the
+    nominal AND the loaded models). Each predictor is the ZOH plant of its load in complex modal form,
+    ``z <- lam*z + beta*u``, ``y_hat = Re z`` (one complex multiply-add per model and tick), driven by the drive
+    that is actually applied. ``J_i`` is an exponentially weighted mean of the squared prediction error.
+    ``estimate()`` (called every few ms, not every tick) returns the load whose model explains the measured
+    output best, refined by parabolic interpolation, or None when the bank cannot tell the models apart
+    (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
+
+    __slots__ = ("loads_g", "lam", "beta", "z", "J", "alpha", "n", "spread_floor", "hysteresis")
+
+    def __init__(self, loads_g: tuple[float, ...], poles_residues: tuple[tuple[complex, complex], ...],
+                 ts_s: float, tau_s: float = 0.2, spread_floor_um2: float = 1e-8, hysteresis: float = 0.1) -> None:
+        if len(loads_g) < 2 or list(loads_g) != sorted(loads_g):
+            raise ValueError("the bank needs at least two loads, in increasing order")
+        if not tau_s > 0:
+            raise ValueError("tau_s must be > 0")
+        self.loads_g = tuple(float(x) for x in loads_g)
+        self.lam = [pr[0] for pr in poles_residues]
+        self.beta = [pr[1] for pr in poles_residues]
+        self.n = len(loads_g)
+        self.z = [0j] * self.n
+        self.J = [0.0] * self.n
+        self.alpha = min(1.0, ts_s / tau_s)
+        self.spread_floor = spread_floor_um2
+        self.hysteresis = hysteresis
+
+    def settle(self, u_v: float) -> None:
+        """Predictors at rest for a constant drive; errors forgotten."""
+        self.z = [b * u_v / (1.0 - lam) for lam, b in zip(self.lam, self.beta)]
+        self.J = [0.0] * self.n
+
+    def step(self, y_um: float, u_applied_v: float) -> None:
+        """Score the predictions of this sample against ``y_um``, then advance with the drive applied over the
+        next sample. RT path."""
+        z, J, lam, beta, a = self.z, self.J, self.lam, self.beta, self.alpha
+        for i in range(self.n):
+            zi = z[i]
+            e = y_um - zi.real
+            J[i] += a * (e * e - J[i])
+            z[i] = lam[i] * zi + beta[i] * u_applied_v
+
+    def estimate(self, current_g: float) -> float | None:
+        J = self.J
+        jmin = min(J)
+        if max(J) - jmin < self.spread_floor:
+            return None
+        i = J.index(jmin)
+        # keep the current estimate unless another model is clearly better (switching hysteresis)
+        loads = self.loads_g
+        ic = min(range(self.n), key=lambda k: abs(loads[k] - current_g))
+        if i != ic and J[ic] - jmin < self.hysteresis * J[ic]:
+            i = ic
+            jmin = J[ic]
+        if 0 < i < self.n - 1:
+            a, b, c = J[i - 1], jmin, J[i + 1]
+            den = a - 2.0 * b + c
+            off = 0.5 * (a - c) / den if den > 0 else 0.0
+            off = max(-0.5, min(0.5, off))
+            step = loads[i + 1] - loads[i] if off > 0 else loads[i] - loads[i - 1]
+            return loads[i] + off * step
+        return loads[i]
+
+
+class GainSchedule:
+    """Fixed gains (kd, kt) tabulated over (load, scan frequency), bilinear in load and log-frequency,
+    clamped at the table's edges. RT path: ``lookup`` (pure Python)."""
+
+    __slots__ = ("loads_g", "log_f", "kd", "kt")
+
+    def __init__(self, loads_g: tuple[float, ...], freqs_hz: tuple[float, ...], kd: tuple[tuple[float, ...], ...],
+                 kt: tuple[tuple[float, ...], ...]) -> None:
+        if list(loads_g) != sorted(loads_g) or list(freqs_hz) != sorted(freqs_hz) or not freqs_hz:
+            raise ValueError("schedule loads and frequencies must be increasing")
+        for name, tab in (("kd", kd), ("kt", kt)):
+            if len(tab) != len(loads_g) or any(len(r) != len(freqs_hz) for r in tab):
+                raise ValueError(f"schedule {name} must be a {len(loads_g)} x {len(freqs_hz)} table")
+            if any(not (math.isfinite(v) and v > 0) for r in tab for v in r):
+                raise ValueError(f"schedule {name} entries must be finite and > 0")
+        self.loads_g = tuple(float(x) for x in loads_g)
+        self.log_f = tuple(math.log(f) for f in freqs_hz)
+        self.kd = tuple(tuple(float(v) for v in r) for r in kd)
+        self.kt = tuple(tuple(float(v) for v in r) for r in kt)
+
+    @staticmethod
+    def _bracket(grid: tuple[float, ...], x: float) -> tuple[int, int, float]:
+        if x <= grid[0] or len(grid) == 1:
+            return 0, 0, 0.0
+        if x >= grid[-1]:
+            return len(grid) - 1, len(grid) - 1, 0.0
+        i = 0
+        while grid[i + 1] < x:
+            i += 1
+        return i, i + 1, (x - grid[i]) / (grid[i + 1] - grid[i])
+
+    def lookup(self, load_g: float, freq_hz: float) -> tuple[float, float]:
+        i0, i1, wl = self._bracket(self.loads_g, load_g)
+        j0, j1, wf = self._bracket(self.log_f, math.log(freq_hz))
+        out = []
+        for tab in (self.kd, self.kt):
+            a = tab[i0][j0] + wf * (tab[i0][j1] - tab[i0][j0])
+            b = tab[i1][j0] + wf * (tab[i1][j1] - tab[i1][j0])
+            out.append(a + wl * (b - a))
+        return out[0], out[1]
+
+
+class Mmst(Mrairc):
+    """MRAIRC with the MIT rule replaced by multiple models, switching and tuning: the load bank identifies the
+    present plant, and kd, kt move (slew-limited, so bumplessly) to the oracle gains tabulated for that load and
+    the present scan frequency, projected onto the stable set of the whole load envelope — so whatever the load
+    does next, the frozen gains are stable. Same API as Mrairc (adapt run/freeze/reset, telemetry)."""
+
+    name = "mrairc"
+    __slots__ = ("bank", "schedule", "load_est_g", "scan_freq_hz", "_every", "_count", "_slew", "_kd_target",
+                 "_kt_target", "_delay")
+
+    def __init__(self, dd: DiscreteDesign, params: MraircParams, limits: Limits, bank: LoadBank,
+                 schedule: GainSchedule, kd: float | None = None, kt: float | None = None,
+                 decide_every: int = 50, gain_slew_s: float = 0.02, initial_load_g: float = 0.0,
+                 scan_freq_hz: float = 10.0) -> None:
+        self.bank = bank
+        self.schedule = schedule
+        self.load_est_g = float(initial_load_g)
+        self.scan_freq_hz = float(scan_freq_hz)
+        self._every = int(decide_every)
+        self._count = 0
+        self._slew = min(1.0, dd.ts_s / gain_slew_s) if gain_slew_s > 0 else 1.0
+        self._delay = dd.delay_samples
+        super().__init__(dd, params, limits, kd, kt)
+        self._retarget()
+
+    def _retarget(self) -> None:
+        kd, kt = self.schedule.lookup(self.load_est_g, self.scan_freq_hz)
+        self._kd_target, self._kt_target = self._project(kd, kt)
+
+    def set_scan_freq(self, freq_hz: float) -> None:
+        if not (math.isfinite(freq_hz) and freq_hz > 0):
+            raise ValueError(f"scan frequency must be > 0, got {freq_hz!r}")
+        self.scan_freq_hz = float(freq_hz)
+        self._retarget()
+
+    def reset(self, y_um: float, u_v: float, y_d_um: float | None = None) -> None:
+        super().reset(y_um, u_v, y_d_um)
+        self.bank.settle(u_v)
+
+    def take_over(self, other: Irc) -> None:
+        super().take_over(other)
+        self.bank.settle(other.u)
+
+    def reset_gains(self) -> None:
+        super().reset_gains()
+        self.load_est_g = 0.0
+        self._retarget()
+
+    # ---- RT path ----------------------------------------------------------------------------------------------
+    def update(self, y_um: float, y_d_um: float) -> float:
+        u_prev = self.u
+        u = Irc.update(self, y_um, y_d_um)
+        self.bank.step(y_um, u_prev if self._delay else u)
+        if self.adapting:
+            c = self._count + 1
+            if c >= self._every:
+                c = 0
+                est = self.bank.estimate(self.load_est_g)
+                if est is not None and est != self.load_est_g:
+                    self.load_est_g = est
+                    self._retarget()
+            self._count = c
+            a = self._slew
+            self.kd += a * (self._kd_target - self.kd)
+            self.kt += a * (self._kt_target - self.kt)
+        return u
+
+
+def modal_form(a11: float, a12: float, a21: float, a22: float, b1: float, b2: float) -> tuple[complex, complex]:
+    """(lam, beta) with y[k] = Re z[k], z[k+1] = lam z[k] + beta u[k], equal to the 2-state ZOH model's
+    output (complex-pole case). Offline helper."""
+    import numpy as np  # noqa: PLC0415 (offline)
+
+    A = np.array([[a11, a12], [a21, a22]])
+    B = np.array([b1, b2])
+    w, V = np.linalg.eig(A)
+    k = int(np.argmax(w.imag))
+    if abs(w[k].imag) < 1e-12:
+        raise ValueError("modal_form needs complex poles (an underdamped model)")
+    Vi = np.linalg.inv(V)
+    r = V[0, k] * (Vi[k] @ B)
+    return complex(w[k]), complex(2.0 * r)

@@ -104,9 +104,10 @@ from mrairc_rt.config import Config  # noqa: E402
 from mrairc_rt.controllers import Limits, MraircParams  # noqa: E402
 from mrairc_rt.references import raster  # noqa: E402
 
-#: "mrairc-paper" is Eqs. 15-16 taken literally: the paper's sensitivity, no normalisation, no projection
+#: "mrairc" is the configured default adaptive law; "mrairc-mit" the MIT-rule law with normalisation and
+#: projection (docs/method.md) whatever the configured law; "mrairc-paper" is Eqs. 15-16 taken literally: the paper's sensitivity, no normalisation, no projection
 #: (only a huge box so that a diverging run stays finite long enough to be reported).
-CONTROLLERS = ("irc", "mrairc", "mrairc-paper")
+CONTROLLERS = ("irc", "mrairc", "mrairc-mit", "mrairc-paper")
 _WIDE = dict(kd_min=-1e12, kd_max=1e12, kt_min=-1e12, kt_max=1e12, kt_kd_max=math.inf, safe=None)
 
 
@@ -128,6 +129,7 @@ class Scenario:
     seed: int | None = None
     quantize: bool | None = None
     load_steps: tuple[tuple[float, float], ...] = ()  # (t_s, load_g)
+    second_mode_hz: float | None = None  # an unmodelled second resonance of the stage (xi 0.02, 0.02 um/V)
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -142,18 +144,27 @@ class Scenario:
 
 def make_controller(cfg: Config, built, sc: Scenario) -> Irc:
     """The controller object a scenario runs (the same classes as the daemon's)."""
+    from mrairc_rt.build import make_mrairc  # noqa: PLC0415 (import cycle)
+
     if sc.controller == "irc":
         return Irc(built.discrete, built.limits, kd=sc.kd0, kt=sc.kt0)
     p = built.params
     lim = built.limits
+    mmst = None
     if sc.controller == "mrairc-paper":
-        p = _dc.replace(p, law="paper", rho_d=math.inf, rho_t=math.inf)
+        p = _dc.replace(p, law="paper", rho_d=math.inf, rho_t=math.inf, kd_error="eps1")
         lim = _dc.replace(lim, **_WIDE)
+        mmst = False
+    elif sc.controller == "mrairc-mit":
+        mmst = False
     if sc.gamma_d is not None:
         p = _dc.replace(p, gamma_d=sc.gamma_d)
     if sc.gamma_t is not None:
         p = _dc.replace(p, gamma_t=sc.gamma_t)
-    return Mrairc(built.discrete, p, lim, kd=sc.kd0, kt=sc.kt0)
+    c = make_mrairc(cfg, built, p, lim, kd=sc.kd0, kt=sc.kt0, mmst=mmst)
+    if hasattr(c, "set_scan_freq"):
+        c.set_scan_freq(sc.freq_hz)
+    return c
 
 
 def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = None) -> tuple[dict, RunLog]:
@@ -169,6 +180,10 @@ def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = Non
         over["seed"] = sc.seed
     if sc.quantize is not None:
         over["quantize"] = sc.quantize
+    if sc.second_mode_hz is not None:
+        from mrairc_rt.config import ExtraModeConfig  # noqa: PLC0415
+
+        over["extra_modes"] = (*sil.extra_modes, ExtraModeConfig(freq_hz=sc.second_mode_hz))
     dc = cfg.stage.model_for(sc.load_g).dc_gain
     u0 = sc.offset_um / dc
     over["initial_u_v"] = u0

@@ -1,0 +1,69 @@
+"""The oracle: the best FIXED-gain IRC (kd, kt) for a scenario, found by numerical search. Adaptation can't be
+expected to beat the best constant gains by much, so it is the yardstick for MRAIRC (issue 4).
+
+Search: a log-spaced grid over (kd, kt) restricted to gains whose discrete loop is stable on the scenario's
+plant (closed-loop poles, no simulation needed to reject), then Nelder-Mead in log coordinates from the best
+grid point. Objective: the Eq. 22 RMS of the simulated scenario (the same simulation as ``simulate``).
+Offline code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import minimize
+
+from mrairc_rt.build import build
+from mrairc_rt.config import Config
+from mrairc_rt.discrete import is_stable
+from mrairc_rt.sim import Scenario, simulate
+
+
+def _rms(cfg: Config, built, sc: Scenario, kd: float, kt: float) -> tuple[float, dict]:
+    s, _ = simulate(cfg, dataclasses.replace(sc, controller="irc", kd0=kd, kt0=kt), built)
+    return (s["rms_um"] if s["stable"] else math.inf), s
+
+
+def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0),
+           refine: bool = True, max_evals: int = 60, safe=None) -> dict:
+    """Best fixed gains for ``sc`` (its controller field is ignored). With ``safe`` (a SafeSet), only gains
+    inside it are considered: the best gains that are also stable for every load of the envelope."""
+    # unconstrained by the run-time box: the oracle searches every gain the loop is stable with
+    cfg = cfg.model_copy(update={"controller": cfg.controller.model_copy(update={
+        "limits": cfg.controller.limits.model_copy(update={
+            "kd_min": 1.0, "kd_max": 1e6, "kt_min": 1.0, "kt_max": 1e6, "kt_kd_max": None,
+            "safe_set": cfg.controller.limits.safe_set.model_copy(update={"enabled": False})})})})
+    built = build(cfg)
+    plant = cfg.stage.model_for(sc.load_g)
+    d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
+    best = (math.inf, None, None, None)
+    evals = 0
+    for kd in np.geomspace(*kd_range, n_grid):
+        for kt in np.geomspace(*kt_range, n_grid):
+            if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
+                continue
+            r, s = _rms(cfg, built, sc, float(kd), float(kt))
+            evals += 1
+            if r < best[0]:
+                best = (r, float(kd), float(kt), s)
+    if best[1] is None:
+        raise ValueError("no stable fixed gains found in the search box")
+    if refine:
+        def f(x):
+            kd, kt = math.exp(x[0]), math.exp(x[1])
+            if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
+                return 1e3
+            return _rms(cfg, built, sc, kd, kt)[0]
+
+        res = minimize(f, [math.log(best[1]), math.log(best[2])], method="Nelder-Mead",
+                       options={"maxfev": max_evals, "xatol": 0.01, "fatol": 1e-6})
+        evals += res.nfev
+        if res.fun < best[0]:
+            kd, kt = math.exp(res.x[0]), math.exp(res.x[1])
+            r, s = _rms(cfg, built, sc, kd, kt)
+            best = (r, kd, kt, s)
+    r, kd, kt, s = best
+    return {"load_g": sc.load_g, "freq_hz": sc.freq_hz, "amplitude_um": sc.amplitude_um, "kd": kd, "kt": kt,
+            "rms_um": r, "max_um": s["max_um"], "k_star": s["k_star"], "evaluations": evals}

@@ -1,0 +1,277 @@
+"""``mrairc-rt tune``: the adaptation's free parameters chosen by search instead of the paper's trial and
+error (its Step 4). Offline code.
+
+Stage 1, the gain schedule: for every (load of the bank, scan frequency) the oracle (best fixed IRC gains,
+numerical search) restricted to the gain set that is stable for EVERY load of the envelope. That table is
+what the MMST law switches to.
+Stage 2, the free parameters of the law (estimator time constant, switching hysteresis, gain slew): each
+candidate runs on a scenario set drawn from the envelope (the paper's grid plus seeded random scenarios:
+load 0-1500 g, 1-50 Hz, 0.2-10 um, offsets inside the stroke, noise up to 3 nm, quantisation, an unmodelled
+second mode, live load steps); the winner minimises the worst RMS ratio to each scenario's own oracle,
+subject to stability in every scenario.
+
+Every job goes through one ``concurrent.futures.Executor``: local processes by default, or a Dask
+distributed cluster (``--scheduler ADDRESS``, ``client.get_executor()``): the same code path. Each finished
+job is appended to a JSONL state file at once, so an interrupted run resumes without redoing it;
+results are keyed by their inputs, so the outcome is deterministic for a seed whatever the completion order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import itertools
+import json
+import math
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from mrairc_rt.config import Config
+
+FREQS_HZ = (2.0, 5.0, 10.0, 20.0, 50.0)
+PAPER_GRID = tuple((f, g) for f in (5.0, 10.0, 20.0) for g in (0.0, 200.0, 400.0, 800.0, 1000.0))
+CANDIDATES = {"tau_s": (0.1, 0.2, 0.4), "gain_slew_s": (0.01, 0.05), "hysteresis": (0.05, 0.2)}
+
+
+# ---- jobs (top-level functions: they run in worker processes) ----------------------------------------------
+def _cfg(cfg_dict: dict) -> Config:
+    return Config.model_validate(cfg_dict)
+
+
+def job_schedule_cell(cfg_dict: dict, load_g: float, freq_hz: float, n_grid: int, max_evals: int) -> dict:
+    from mrairc_rt.build import build
+    from mrairc_rt.oracle import oracle
+    from mrairc_rt.sim import Scenario
+
+    cfg = _cfg(cfg_dict)
+    safe = build(cfg).limits.safe
+    r = oracle(cfg, Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz), n_grid=n_grid,
+               max_evals=max_evals, safe=safe)
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+
+
+def job_oracle(cfg_dict: dict, scenario: dict, n_grid: int, max_evals: int) -> dict:
+    from mrairc_rt.oracle import oracle
+    from mrairc_rt.sim import Scenario
+
+    sc = Scenario(**_scenario_args(scenario))
+    r = oracle(_cfg(cfg_dict), sc, n_grid=n_grid, max_evals=max_evals)
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+
+
+def job_candidate(cfg_dict: dict, scenario: dict) -> dict:
+    from mrairc_rt.sim import Scenario, simulate
+
+    s, _ = simulate(_cfg(cfg_dict), Scenario(**_scenario_args(scenario)))
+    return {"stable": s["stable"], "rms_um": s["rms_um"], "kd_min": s["kd_min"], "kd_max": s["kd_max"],
+            "kt_min": s["kt_min"], "kt_max": s["kt_max"]}
+
+
+def _scenario_args(d: dict) -> dict:
+    d = dict(d)
+    d["load_steps"] = tuple(tuple(x) for x in d.get("load_steps", ()))
+    return d
+
+
+# ---- the scenario set -----------------------------------------------------------------------------------------
+def scenario_set(n_random: int, seed: int, controller: str = "mrairc") -> list[dict]:
+    """The paper's grid plus ``n_random`` seeded draws from the envelope."""
+    out = [dict(controller=controller, load_g=g, freq_hz=f) for f, g in PAPER_GRID]
+    rng = np.random.default_rng(seed)
+    for i in range(n_random):
+        amp = float(np.exp(rng.uniform(np.log(0.2), np.log(10.0))))
+        f = float(np.exp(rng.uniform(np.log(1.0), np.log(50.0))))
+        off_lo, off_hi = amp / 2 + 1.0, 65.0 - amp / 2  # inside the reachable stroke (0.716 um/V x 100 V)
+        sc = dict(controller=controller, load_g=round(float(rng.uniform(0, 1500)), 1), freq_hz=round(f, 3),
+                  amplitude_um=round(amp, 3), offset_um=round(float(rng.uniform(off_lo, off_hi)), 2),
+                  noise_nm=round(float(rng.uniform(0, 3.0)), 2), seed=int(rng.integers(1 << 30)),
+                  quantize=bool(rng.random() < 0.5), scan_s=max(1.0, 5.0 / f))
+        if i % 5 == 3:
+            sc["second_mode_hz"] = round(float(rng.uniform(900, 1500)), 1)
+        if i % 5 == 4:
+            t = round(0.2 + 0.4 * sc["scan_s"], 3)
+            sc["load_steps"] = [(t, round(float(rng.uniform(0, 1500)), 1))]
+        out.append(sc)
+    return out
+
+
+# ---- machinery ----------------------------------------------------------------------------------------------
+def _key(*parts) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+class State:
+    """Append-only JSONL of finished jobs: survives an interrupt (a torn last line is ignored)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.done: dict[str, dict] = {}
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                    self.done[rec["key"]] = rec["result"]
+                except (json.JSONDecodeError, KeyError, TypeError):
+                    continue  # a line torn by an interrupt
+        self._fh = path.open("a")
+
+    def put(self, key: str, result: dict) -> None:
+        self.done[key] = result
+        self._fh.write(json.dumps({"key": key, "result": result}) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class Progress:
+    def __init__(self, label: str, total: int, quiet: bool) -> None:
+        self.label, self.total, self.quiet, self.n, self.t0 = label, total, quiet, 0, time.perf_counter()
+
+    def tick(self, k: int = 1) -> None:
+        self.n += k
+        if self.quiet:
+            return
+        w = 30
+        fill = int(w * self.n / max(self.total, 1))
+        sys.stderr.write(f"\r[tune] {self.label:<22} [{'#' * fill}{'.' * (w - fill)}] {self.n}/{self.total} "
+                         f"{time.perf_counter() - self.t0:6.1f} s")
+        if self.n >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run_jobs(ex: cf.Executor, state: State, jobs: list[tuple[str, callable, tuple]], label: str,
+             quiet: bool) -> dict[str, dict]:
+    """Submit the jobs not already in ``state``; record each as it completes."""
+    todo = [(k, fn, args) for k, fn, args in jobs if k not in state.done]
+    prog = Progress(label, len(jobs), quiet)
+    prog.tick(len(jobs) - len(todo))
+    futs = {ex.submit(fn, *args): k for k, fn, args in todo}
+    for fut in cf.as_completed(futs):
+        state.put(futs[fut], fut.result())
+        prog.tick()
+    return {k: state.done[k] for k, _, _ in jobs}
+
+
+def make_executor(scheduler: str | None, workers: int):
+    """(executor, closer): a Dask cluster's executor when ``scheduler`` is given, else local processes."""
+    if scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError as e:
+            raise RuntimeError("--scheduler needs dask[distributed]: pip install 'mrairc-rt[tune]'") from e
+        client = Client(scheduler)
+        return client.get_executor(), client.close
+    ex = cf.ProcessPoolExecutor(max_workers=workers)
+    return ex, lambda: ex.shutdown(cancel_futures=True)
+
+
+# ---- the tuner ------------------------------------------------------------------------------------------------
+def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: str | None = None,
+         workers: int = 2, state_path: Path | None = None, quiet: bool = False, oracle_grid: int = 8,
+         oracle_evals: int = 40, candidates: dict | None = None, loads_g: tuple[float, ...] | None = None,
+         freqs_hz: tuple[float, ...] = FREQS_HZ) -> dict:
+    t0 = time.perf_counter()
+    candidates = candidates or CANDIDATES
+    base = cfg.model_dump(mode="json")
+    loads_g = tuple(loads_g or cfg.controller.mmst.bank_loads_g)
+    state = State(state_path or out.with_suffix(out.suffix + ".state.jsonl"))
+    ex, close = make_executor(scheduler, workers)
+    try:
+        # stage 1: the schedule
+        jobs = [(_key("cell", base["stage"], base["controller"]["limits"], base["loop"], g, f, oracle_grid,
+                      oracle_evals), job_schedule_cell, (base, g, f, oracle_grid, oracle_evals))
+                for g in loads_g for f in freqs_hz]
+        cells = run_jobs(ex, state, jobs, "schedule (oracle cells)", quiet)
+        it = iter(cells.values())
+        grid = [[next(it) for _ in freqs_hz] for _ in loads_g]
+        schedule = {"loads_g": list(loads_g), "freqs_hz": list(freqs_hz),
+                    "kd": [[c["kd"] for c in row] for row in grid], "kt": [[c["kt"] for c in row] for row in grid],
+                    "note": f"mrairc-rt tune: oracle gains inside the all-load stable set, 2 um raster, "
+                            f"grid {oracle_grid}x{oracle_evals}"}
+        # stage 2: oracle per scenario, then the candidates
+        scen = scenario_set(n_random, seed)
+        ojobs = [(_key("oracle", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
+                  (base, s, oracle_grid, oracle_evals)) for s in scen]
+        oracles = list(run_jobs(ex, state, ojobs, "oracle per scenario", quiet).values())
+        names = list(candidates)
+        combos = [dict(zip(names, v)) for v in itertools.product(*(candidates[n] for n in names))]
+        cjobs, cfgs = [], []
+        for c in combos:
+            d = json.loads(json.dumps(base))
+            d["controller"]["adaptation"]["law"] = "mmst"
+            d["controller"]["mmst"].update(c)
+            d["controller"]["mmst"]["schedule"] = schedule
+            cfgs.append(d)
+            for s in scen:
+                cjobs.append((_key("cand", d["controller"], d["stage"], d["loop"], s), job_candidate, (d, s)))
+        res = list(run_jobs(ex, state, cjobs, "candidates x scenarios", quiet).values())
+    finally:
+        close()
+        state.close()
+    n = len(scen)
+    table = []
+    for i, c in enumerate(combos):
+        rs = res[i * n:(i + 1) * n]
+        stable = all(r["stable"] for r in rs)
+        ratios = [r["rms_um"] / o["rms_um"] if r["stable"] else math.inf for r, o in zip(rs, oracles)]
+        grid_r = ratios[:len(PAPER_GRID)]
+        table.append({"params": c, "stable_all": stable, "worst_ratio": max(ratios), "worst_grid_ratio": max(grid_r),
+                      "median_ratio": float(np.median(ratios))})
+    # deterministic choice: worst ratio, then median, then the candidate order
+    best_i = min(range(len(table)), key=lambda i: (not table[i]["stable_all"], table[i]["worst_ratio"],
+                                                   table[i]["median_ratio"], i))
+    best = table[best_i]
+    tuned = json.loads(json.dumps(cfgs[best_i]))
+    doc = {"controller": {"adaptation": {"law": "mmst"}, "mmst": tuned["controller"]["mmst"]}}
+    header = (f"# Written by `mrairc-rt tune` (seed {seed}, {n} scenarios: the paper's grid + {n_random} random "
+              f"envelope scenarios).\n# Worst RMS ratio to the oracle {best['worst_ratio']:.3f} "
+              f"(paper grid {best['worst_grid_ratio']:.3f}), stable in every scenario: {best['stable_all']}.\n")
+    out.write_text(header + yaml.safe_dump(doc, sort_keys=False))
+    per_scenario = [{**s, "oracle_rms_um": o["rms_um"], "rms_um": r["rms_um"], "stable": r["stable"],
+                     "ratio": (r["rms_um"] / o["rms_um"]) if r["stable"] else math.inf,
+                     "kd_min": r["kd_min"], "kd_max": r["kd_max"], "kt_min": r["kt_min"], "kt_max": r["kt_max"]}
+                    for s, o, r in zip(scen, oracles, res[best_i * n:(best_i + 1) * n])]
+    return {"out": str(out), "scenarios": n, "candidates": len(combos), "best": best, "table": table,
+            "schedule": schedule, "per_scenario": per_scenario, "wall_s": time.perf_counter() - t0,
+            "scheduler": scheduler or f"local processes x{workers}", "seed": seed}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="configs/tuned.yaml", help="YAML config written (the daemon loads it)")
+    p.add_argument("--scenarios", type=int, default=40, help="random envelope scenarios beside the paper grid")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes")
+    p.add_argument("--state", default=None, help="resume file (default OUT.state.jsonl)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true")
+
+
+def main(args) -> int:
+    from mrairc_rt.config import load_config
+
+    if args.scenarios < 0 or args.workers < 1:
+        raise ValueError("--scenarios must be >= 0 and --workers >= 1")
+    cfg = load_config(args.config)
+    out = Path(args.out)
+    res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
+               state_path=Path(args.state) if args.state else None, quiet=args.quiet)
+    summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "scheduler", "seed")}
+    if args.json:
+        from mrairc_rt.cli import _json
+
+        print(_json({**summary, "table": res["table"], "per_scenario": res["per_scenario"]}))
+    else:
+        b = res["best"]
+        print(f"wrote {out}: {summary['scenarios']} scenarios x {summary['candidates']} candidates in "
+              f"{summary['wall_s']:.0f} s on {summary['scheduler']}")
+        print(f"best {b['params']}: worst ratio to oracle {b['worst_ratio']:.3f} (paper grid "
+              f"{b['worst_grid_ratio']:.3f}), median {b['median_ratio']:.3f}, stable everywhere: {b['stable_all']}")
+    return 0
