@@ -1,0 +1,263 @@
+"""Protocol validation and state rules, the latency histogram's percentile maths, and the daemon's
+trajectory builder. No sockets, no daemon."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from mrairc_rt import protocol as proto
+from mrairc_rt.protocol import Bounds, ProtocolError, check_state, decode_request, validate
+from mrairc_rt.rt import Histogram
+
+
+# ---- decoding -----------------------------------------------------------------------------------------------
+def test_decode_ok():
+    cmd, params = decode_request(proto.encode_request("set_load", load_g=1000))
+    assert cmd == "set_load" and params == {"load_g": 1000}
+
+
+@pytest.mark.parametrize("raw, msg", [
+    (b"", "empty request"),
+    (b"\xc1\xc1\xc1garbage", "not valid msgpack"),
+    (b"\x93\x01\x02", "not valid msgpack"),  # truncated array
+    (msgpack.packb([1, 2, 3]), "must be a msgpack map, got array"),
+    (msgpack.packb("status"), "must be a msgpack map, got string"),
+    (msgpack.packb({"x": 1}), "no 'cmd'"),
+    (msgpack.packb({"cmd": 5}), "'cmd' must be a string"),
+    (msgpack.packb({1: "status", "cmd": "status"}), "keys must be strings"),
+    (msgpack.packb({"cmd": "status"}) + b"\x00", "not valid msgpack"),  # extra data
+    (msgpack.packb({"cmd": "status", "pad": "x" * 5000}), "exceeds the limit"),
+    (msgpack.packb({"cmd": "status", "a": list(range(100))}), "not valid msgpack"),  # container limit
+])
+def test_decode_errors(raw, msg):
+    with pytest.raises(ProtocolError, match=msg):
+        decode_request(raw)
+
+
+# ---- validation -------------------------------------------------------------------------------------------------
+B = Bounds()
+
+
+def test_unknown_command():
+    with pytest.raises(ProtocolError, match="unknown command 'fly'"):
+        validate("fly", {}, B)
+
+
+def test_unknown_parameter():
+    with pytest.raises(ProtocolError, match="unknown parameter 'frq_hz'"):
+        validate("start_scan", {"frq_hz": 10}, B)
+
+
+def test_missing_required():
+    with pytest.raises(ProtocolError, match="missing required parameter 'load_g'"):
+        validate("set_load", {}, B)
+
+
+@pytest.mark.parametrize("cmd, params, msg", [
+    ("set_load", {"load_g": "heavy"}, "must be a number, got string"),
+    ("set_load", {"load_g": True}, "must be a number, got bool"),
+    ("set_load", {"load_g": None}, "must be a number, got nil"),
+    ("set_load", {"load_g": [1]}, "must be a number, got array"),
+    ("set_load", {"load_g": -1}, "out of range"),
+    ("set_load", {"load_g": 1e9}, "out of range"),
+    ("set_load", {"load_g": float("nan")}, "must be finite"),
+    ("set_setpoint", {"y_um": float("inf")}, "must be finite"),
+    ("set_setpoint", {"y_um": 150.0}, "outside the allowed range"),
+    ("set_setpoint", {"y_um": -3.0}, "outside the allowed range"),
+    ("set_setpoint", {"y_um": 5.0, "ramp_um_s": 0}, "out of range"),
+    ("set_controller", {"controller": "pid"}, "not one of"),
+    ("set_controller", {"controller": 1}, "must be a string"),
+    ("adapt", {"mode": "faster"}, "not one of"),
+    ("set_gains", {}, "at least one of"),
+    ("set_gains", {"kd": 0}, "out of range"),
+    ("set_gains", {"gamma_d": "big"}, "must be a number"),
+    ("set_gains", {"gamma_d": 1e300}, "out of range"),
+    ("start_scan", {"freq_hz": 0}, "out of range"),
+    ("start_scan", {"freq_hz": 5000}, "too high"),
+    ("start_scan", {"amplitude_um": -1}, "out of range"),
+    ("start_scan", {"offset_um": 99.5, "amplitude_um": 2}, "outside the allowed range"),
+    ("start_scan", {"periods": 0}, "out of range"),
+    ("start_scan", {"periods": 1e5, "freq_hz": 1}, "more than the limit"),
+    ("start_scan", {"hold_s": -0.1}, "out of range"),
+    ("status", {"histograms": 1}, "must be true or false"),
+    ("stop", {"now": True}, "unknown parameter"),
+])
+def test_validation_errors(cmd, params, msg):
+    with pytest.raises(ProtocolError, match=msg):
+        validate(cmd, params, B)
+
+
+def test_start_scan_defaults_and_normalisation():
+    p = validate("start_scan", {"freq_hz": 10, "periods": 5}, B)
+    assert p == {"freq_hz": 10.0, "periods": 5.0, "amplitude_um": B.scan_amplitude_um,
+                 "offset_um": B.scan_offset_um, "hold_s": B.scan_hold_s, "ramp_um_s": proto.DEFAULT_RAMP_UM_S}
+    assert all(type(v) is float for v in p.values())
+
+
+def test_set_load_only_on_sil():
+    with pytest.raises(ProtocolError, match="only the SIL driver"):
+        validate("set_load", {"load_g": 10}, Bounds(driver="dspace"))
+    assert validate("set_load", {"load_g": 10}, B) == {"load_g": 10.0}
+
+
+def test_bounds_from_config():
+    from mrairc_rt.config import load_config
+
+    cfg = load_config(None, {"loop": {"y_fault_max_um": 50.0}})
+    b = Bounds.from_config(cfg)
+    assert b.y_min_um == 0.0 and b.y_max_um == 50.0 and b.ts_s == cfg.ts_s
+    with pytest.raises(ProtocolError):
+        validate("set_setpoint", {"y_um": 60}, b)
+
+
+def test_every_command_has_a_spec_and_valid_minimal_call():
+    minimal = {"set_controller": {"controller": "irc"}, "set_gains": {"kd": 1000.0}, "adapt": {"mode": "run"},
+               "set_setpoint": {"y_um": 1.0}, "set_load": {"load_g": 0}}
+    for cmd in proto.COMMANDS:
+        validate(cmd, dict(minimal.get(cmd, {})), B)
+
+
+# ---- state rules --------------------------------------------------------------------------------------------
+def test_state_rules():
+    check_state("start_scan", "run")
+    with pytest.raises(ProtocolError, match="in fault .*reset_fault"):
+        check_state("start_scan", "fault", fault_reason="y out of range")
+    with pytest.raises(ProtocolError, match="in fault"):
+        check_state("set_setpoint", "fault")
+    check_state("reset_fault", "fault")
+    check_state("status", "fault")
+    with pytest.raises(ProtocolError, match="not in fault"):
+        check_state("reset_fault", "run")
+    with pytest.raises(ProtocolError, match="scan is running"):
+        check_state("start_scan", "run", scan_active=True)
+    check_state("set_load", "run", scan_active=True)  # live load change mid-scan is allowed
+    with pytest.raises(ProtocolError, match="shutting down"):
+        check_state("set_load", "stopping")
+    check_state("status", "stopping")
+
+
+def test_replies_roundtrip():
+    r = proto.decode_message(proto.encode_reply(proto.error_reply("bad", "x")))
+    assert r == {"ok": False, "error": "bad", "cmd": "x"}
+    r = proto.decode_message(proto.encode_reply(proto.ok_reply("status", v=np.float64(1.5))))
+    assert r["ok"] is True and r["v"] == 1.5
+
+
+# ---- histogram percentiles ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_histogram_percentiles_match_numpy_on_integer_us(seed):
+    rng = np.random.default_rng(seed)
+    samples_us = np.concatenate([rng.integers(0, 30, 5000), rng.integers(30, 2000, 50)])
+    h = Histogram(max_us=10000)
+    for s in samples_us:
+        h.add(int(s) * 1000)
+    for q in (0, 1, 25, 50, 90, 99, 99.9, 100):
+        assert h.percentile_ns(q) / 1000 == pytest.approx(np.percentile(samples_us, q), abs=1e-9), q
+    assert h.max_ns == samples_us.max() * 1000
+    assert h.count == len(samples_us)
+
+
+def test_histogram_percentiles_within_one_bin_on_real_samples():
+    rng = np.random.default_rng(7)
+    ns = rng.exponential(8000, 20000).astype(np.int64)  # ~8 us mean, long tail
+    h = Histogram(max_us=100)
+    for v in ns:
+        h.add(int(v))
+    for q in (50, 90, 99, 99.9):
+        ref = np.percentile(ns, q)
+        got = h.percentile_ns(q)
+        if ref < 100_000:
+            assert ref - 1000 <= got <= ref + 1e-6, (q, got, ref)
+    # percentiles landing in the overflow bin report the exact maximum
+    big = Histogram(max_us=10)
+    for v in (1000, 2000, 50_000, 90_000):
+        big.add(v)
+    assert big.overflow == 2
+    assert big.percentile_ns(100) == 90_000
+    assert big.order_stat_ns(2) == 90_000  # overflowed order statistic: the max (an upper bound)
+
+
+def test_two_range_histogram_matches_numpy():
+    rng = np.random.default_rng(3)
+    fine = rng.integers(0, 1000, 3000)  # 1 us bins: exact
+    coarse = rng.integers(1000, 9990, 300) // 10 * 10  # 10 us bins, samples on bin edges: exact too
+    samples_us = np.concatenate([fine, coarse, [25_000]])  # and one overflow
+    h = Histogram(max_us=10000, fine_max_us=1000, coarse_bin_us=10)
+    assert h.nbins == 1000 + 900
+    for s_ in samples_us:
+        h.add(int(s_) * 1000)
+    assert h.overflow == 1 and h.index(999_999) == 999 and h.index(1_000_000) == 1000
+    assert h.index(9_999_999) == 1899 and h.index(10_000_000) == 1900
+    assert h.edge_ns(1000) == 1_000_000 and h.edge_ns(1899) == 9_990_000
+    for q in (10, 50, 90, 95, 99, 99.9, 100):
+        assert h.percentile_ns(q) / 1000 == pytest.approx(np.percentile(samples_us, q), abs=1e-9), q
+    # off-edge samples in the coarse range: at most one coarse bin (10 us) low
+    h2 = Histogram(max_us=10000, fine_max_us=1000, coarse_bin_us=10)
+    vals = rng.integers(1_000_000, 9_000_000, 500)
+    for v in vals:
+        h2.add(int(v))
+    for q in (50, 99):
+        ref = np.percentile(vals, q)
+        assert ref - 10_000 <= h2.percentile_ns(q) <= ref + 1e-6
+
+
+def test_histogram_summary_and_reset():
+    h = Histogram(max_us=50)
+    assert h.percentile_ns(50) is None
+    for v in (1000, 2000, 3000):
+        h.add(v)
+    s = h.summary_us()
+    assert s["p50"] == 2.0 and s["max"] == 3.0 and s["count"] == 3 and s["mean"] == 2.0
+    assert h.sparse() == {1000: 1, 2000: 1, 3000: 1}
+    h.reset()
+    assert h.count == 0 and h.max_ns == 0 and sum(h.bins) == 0
+
+
+# ---- trajectories ---------------------------------------------------------------------------------------------
+def test_trajectory_chunks_equal_references_raster():
+    from mrairc_rt.daemon import plan_scan, trajectory_chunks
+    from mrairc_rt.references import raster
+
+    ts = 1e-4
+    for freq, periods, hold in ((10.0, 5.0, 0.2), (3.0, 2.5, 0.0), (47.0, 3.0, 0.05)):
+        p = {"freq_hz": freq, "amplitude_um": 2.0, "offset_um": 10.0, "periods": periods, "hold_s": hold,
+             "ramp_um_s": 50.0}
+        plan = plan_scan(4.0, p, ts)
+        traj = [x for ch in trajectory_chunks(plan, chunk=777) for x in ch]
+        assert all(len(ch) <= 777 for ch in trajectory_chunks(plan, chunk=777))
+        assert len(traj) == plan.n
+        ref = raster(ts, freq, 2.0, 10.0, periods, hold)
+        np.testing.assert_array_equal(np.array(traj[plan.n_ramp:]), ref)
+        ramp = np.array(traj[:plan.n_ramp])
+        assert ramp[-1] == pytest.approx(10.0) and np.all(np.diff(ramp) >= 0)
+        # peak velocity of the approach is the ramp rate (raised cosine), never a step
+        assert np.max(np.diff(np.concatenate([[4.0], ramp]))) / ts <= 50.0 * 1.001
+
+
+def test_move_plan_and_zero_move():
+    from mrairc_rt.daemon import plan_move, ramp_samples, trajectory_chunks
+
+    assert ramp_samples(0.0, 50.0, 1e-4) == 0
+    plan = plan_move(2.0, 2.0, 50.0, 1e-4)
+    assert plan.n == 0 and list(trajectory_chunks(plan)) == []
+    plan = plan_move(0.0, 10.0, 50.0, 1e-4)
+    assert plan.n == math.ceil(0.5 * math.pi * 10 / 50 / 1e-4)
+    traj = [x for ch in trajectory_chunks(plan) for x in ch]
+    assert traj[-1] == pytest.approx(10.0) and traj[0] > 0.0
+
+
+def test_metric_tail_covers_the_metric_window():
+    from mrairc_rt.daemon import metric_tail, plan_scan
+
+    p = {"freq_hz": 10.0, "amplitude_um": 2.0, "offset_um": 10.0, "periods": 500.0, "hold_s": 0.2,
+         "ramp_um_s": 50.0}
+    plan = plan_scan(10.0, p, 1e-4)
+    m = metric_tail(plan)
+    assert 2000 + 200 < m < plan.n_scan  # 2 periods + max delay, bounded for long scans
+    p["periods"] = 5.0
+    plan = plan_scan(10.0, p, 1e-4)
+    assert 2000 + 200 <= metric_tail(plan) <= plan.n_hold + plan.n_scan
