@@ -13,7 +13,7 @@ from mrairc_rt.config import Config
 from hal.stage import zoh_second_order
 from mrairc_rt.controllers import GainSchedule, Irc, Limits, LoadBank, Mmst, Mrairc, MraircParams, modal_form
 from mrairc_rt.design import IrcDesign, design_irc
-from mrairc_rt.discrete import DiscreteDesign, discretise
+from mrairc_rt.discrete import DiscreteDesign, Tf, discretise
 from mrairc_rt.safe_set import SafeSet, compute_safe_set
 
 
@@ -61,7 +61,16 @@ def build_bank(cfg: Config) -> LoadBank:
     for load in m.bank_loads_g:
         g = cfg.stage.model_for(load)
         pr.append(modal_form(*zoh_second_order(g.sigma2, 2 * g.xi * g.wn_rad_s, g.wn_rad_s**2, cfg.ts_s)))
-    return LoadBank(m.bank_loads_g, tuple(pr), cfg.ts_s, m.tau_s, m.spread_floor_um2, m.hysteresis)
+    pre = None
+    if m.prefilter_hz is not None:
+        if not m.prefilter_hz[1] < 0.5 / cfg.ts_s:
+            raise ValueError(f"controller.mmst.prefilter_hz={m.prefilter_hz} must be below Nyquist "
+                             f"({0.5 / cfg.ts_s:g} Hz)")
+        from scipy import signal  # noqa: PLC0415 (configure time)
+
+        b, a = signal.butter(2, list(m.prefilter_hz), btype="bandpass", fs=1.0 / cfg.ts_s)
+        pre = Tf(tuple(float(x) for x in b), tuple(float(x) for x in a))
+    return LoadBank(m.bank_loads_g, tuple(pr), cfg.ts_s, m.tau_s, m.spread_floor_um2, m.hysteresis, pre, m.rel_spread)
 
 
 def build_schedule(cfg: Config) -> GainSchedule:

@@ -164,6 +164,7 @@ class ScheduleConfig(Strict):
     freqs_hz: tuple[float, ...]
     kd: tuple[tuple[float, ...], ...]
     kt: tuple[tuple[float, ...], ...]
+    rms_um: tuple[tuple[float, ...], ...] | None = None  # the oracle RMS of each cell (information only)
     note: str = ""
 
     @model_validator(mode="after")
@@ -190,11 +191,17 @@ class MmstConfig(Strict):
     gain_slew_s: float = Field(0.02, ge=0, le=10)
     hysteresis: float = Field(0.1, ge=0, lt=1)
     spread_floor_um2: float = Field(1e-8, ge=0)
+    # band-pass (Butterworth, 2nd order each side) on u and y before the models are compared: keeps out DC-gain
+    # mismatch (creep, hysteresis offsets, an extra mode's static gain) and unmodelled high modes. None = off
+    prefilter_hz: tuple[float, float] | None = (5.0, 300.0)
+    rel_spread: float = Field(0.05, ge=0, le=10)  # models are told apart only if J spreads by this fraction
     schedule: ScheduleConfig | None = None  # inline; else read from schedule_file
     schedule_file: str = "schedule.yaml"  # relative to the configs/ directory unless absolute
 
     @model_validator(mode="after")
     def _bank(self) -> "MmstConfig":
+        if self.prefilter_hz is not None and not 0 < self.prefilter_hz[0] < self.prefilter_hz[1]:
+            raise ValueError("prefilter_hz must be [low, high] with 0 < low < high")
         if len(self.bank_loads_g) < 2 or list(self.bank_loads_g) != sorted(set(self.bank_loads_g)):
             raise ValueError("bank_loads_g needs at least two strictly increasing loads")
         if any(not 0 <= g <= MAX_LOAD_G for g in self.bank_loads_g):

@@ -319,10 +319,12 @@ class LoadBank:
     output best, refined by parabolic interpolation, or None when the bank cannot tell the models apart
     (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
 
-    __slots__ = ("loads_g", "lam", "beta", "z", "J", "alpha", "n", "spread_floor", "hysteresis")
+    __slots__ = ("loads_g", "lam", "beta", "z", "J", "alpha", "n", "spread_floor", "hysteresis", "_pu", "_py",
+                 "rel_spread")
 
     def __init__(self, loads_g: tuple[float, ...], poles_residues: tuple[tuple[complex, complex], ...],
-                 ts_s: float, tau_s: float = 0.2, spread_floor_um2: float = 1e-8, hysteresis: float = 0.1) -> None:
+                 ts_s: float, tau_s: float = 0.2, spread_floor_um2: float = 1e-8, hysteresis: float = 0.1,
+                 prefilter: Tf | None = None, rel_spread: float = 0.05) -> None:
         if len(loads_g) < 2 or list(loads_g) != sorted(loads_g):
             raise ValueError("the bank needs at least two loads, in increasing order")
         if not tau_s > 0:
@@ -335,16 +337,29 @@ class LoadBank:
         self.J = [0.0] * self.n
         self.alpha = min(1.0, ts_s / tau_s)
         self.spread_floor = spread_floor_um2
+        self.rel_spread = rel_spread
         self.hysteresis = hysteresis
+        # the same low-pass on the drive and on the measurement (it commutes with every linear predictor), so the
+        # models are compared only in the band where they differ: an unmodelled high mode is kept out
+        self._pu = Iir(prefilter) if prefilter is not None else None
+        self._py = Iir(prefilter) if prefilter is not None else None
 
-    def settle(self, u_v: float) -> None:
+    def settle(self, u_v: float, y_um: float | None = None) -> None:
         """Predictors at rest for a constant drive; errors forgotten."""
         self.z = [b * u_v / (1.0 - lam) for lam, b in zip(self.lam, self.beta)]
         self.J = [0.0] * self.n
+        if self._pu is not None:
+            # the band-pass removes DC: the predictors then work on deviations and start at rest at zero
+            self._pu.reset_steady(u_v)
+            self._py.reset_steady(self.z[0].real if y_um is None else y_um)
+            self.z = [0j] * self.n
 
     def step(self, y_um: float, u_applied_v: float) -> None:
         """Score the predictions of this sample against ``y_um``, then advance with the drive applied over the
         next sample. RT path."""
+        if self._pu is not None:
+            y_um = self._py.step(y_um)
+            u_applied_v = self._pu.step(u_applied_v)
         z, J, lam, beta, a = self.z, self.J, self.lam, self.beta, self.alpha
         for i in range(self.n):
             zi = z[i]
@@ -355,7 +370,7 @@ class LoadBank:
     def estimate(self, current_g: float) -> float | None:
         J = self.J
         jmin = min(J)
-        if max(J) - jmin < self.spread_floor:
+        if max(J) - jmin < self.spread_floor + self.rel_spread * jmin:
             return None
         i = J.index(jmin)
         # keep the current estimate unless another model is clearly better (switching hysteresis)
@@ -453,7 +468,7 @@ class Mmst(Mrairc):
 
     def reset(self, y_um: float, u_v: float, y_d_um: float | None = None) -> None:
         super().reset(y_um, u_v, y_d_um)
-        self.bank.settle(u_v)
+        self.bank.settle(u_v, y_um)
 
     def take_over(self, other: Irc) -> None:
         super().take_over(other)

@@ -26,15 +26,65 @@ def _rms(cfg: Config, built, sc: Scenario, kd: float, kt: float) -> tuple[float,
     return (s["rms_um"] if s["stable"] else math.inf), s
 
 
+def _unconstrained(cfg: Config) -> Config:
+    return cfg.model_copy(update={"controller": cfg.controller.model_copy(update={
+        "limits": cfg.controller.limits.model_copy(update={
+            "kd_min": 1.0, "kd_max": 1e6, "kt_min": 1.0, "kt_max": 1e6, "kt_kd_max": None,
+            "safe_set": cfg.controller.limits.safe_set.model_copy(update={"enabled": False})})})})
+
+
+def oracle_column(cfg: Config, loads_g: tuple[float, ...], freq_hz: float, safe=None, n_grid: int = 10,
+                  first_evals: int = 80, next_evals: int = 40, coarse: int = 6, jump: float = 0.85) -> list[dict]:
+    """Oracle gains along increasing loads at one scan frequency, by continuation: a thorough search at the
+    first load, then each next load starts from the previous optimum (Nelder-Mead in log gains). The RMS
+    surface is a narrow, bumpy valley with many near-equal optima; continuation follows ONE branch of it, so
+    the table is smooth in load and interpolating between rows stays near the valley. A coarse grid is also
+    evaluated at each load and taken instead only when it is clearly better (by the factor ``jump``)."""
+    cfg = _unconstrained(cfg)
+    built = build(cfg)
+    out = []
+    prev = None
+    for load in loads_g:
+        sc = Scenario(controller="irc", load_g=load, freq_hz=freq_hz)
+        plant = cfg.stage.model_for(load)
+        d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
+
+        def ok(kd, kt):
+            return is_stable(plant, d, kd, kt, ts, delay, 1e-4) and (safe is None or safe.contains(kd, kt))
+
+        def f(x):
+            kd, kt = math.exp(x[0]), math.exp(x[1])
+            return _rms(cfg, built, sc, kd, kt)[0] if ok(kd, kt) else 1e3
+
+        cands = []
+        n = n_grid if prev is None else coarse
+        for kd in np.geomspace(300.0, 15000.0, n):
+            for kt in np.geomspace(50.0, 800.0, n):
+                if ok(kd, kt):
+                    cands.append((f([math.log(kd), math.log(kt)]), math.log(kd), math.log(kt)))
+        grid_best = min(cands) if cands else (math.inf, 0.0, 0.0)
+        if prev is None:
+            start = grid_best
+        else:
+            warm = (f(prev), prev[0], prev[1])
+            start = grid_best if grid_best[0] < jump * warm[0] else warm
+        res = minimize(f, [start[1], start[2]], method="Nelder-Mead",
+                       options={"maxfev": first_evals if prev is None else next_evals, "xatol": 0.005,
+                                "fatol": 1e-7, "initial_simplex": None})
+        x = res.x if res.fun <= start[0] else np.array([start[1], start[2]])
+        prev = (float(x[0]), float(x[1]))
+        kd, kt = math.exp(prev[0]), math.exp(prev[1])
+        r, s = _rms(cfg, built, sc, kd, kt)
+        out.append({"load_g": load, "freq_hz": freq_hz, "kd": kd, "kt": kt, "rms_um": r, "max_um": s["max_um"]})
+    return out
+
+
 def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0),
            refine: bool = True, max_evals: int = 60, safe=None) -> dict:
     """Best fixed gains for ``sc`` (its controller field is ignored). With ``safe`` (a SafeSet), only gains
     inside it are considered: the best gains that are also stable for every load of the envelope."""
     # unconstrained by the run-time box: the oracle searches every gain the loop is stable with
-    cfg = cfg.model_copy(update={"controller": cfg.controller.model_copy(update={
-        "limits": cfg.controller.limits.model_copy(update={
-            "kd_min": 1.0, "kd_max": 1e6, "kt_min": 1.0, "kt_max": 1e6, "kt_kd_max": None,
-            "safe_set": cfg.controller.limits.safe_set.model_copy(update={"enabled": False})})})})
+    cfg = _unconstrained(cfg)
     built = build(cfg)
     plant = cfg.stage.model_for(sc.load_g)
     d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples

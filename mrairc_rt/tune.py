@@ -34,6 +34,7 @@ import yaml
 from mrairc_rt.config import Config
 
 FREQS_HZ = (2.0, 5.0, 10.0, 20.0, 50.0)
+SCHEDULE_LOADS_G = tuple(float(x) for x in range(0, 1501, 100))
 PAPER_GRID = tuple((f, g) for f in (5.0, 10.0, 20.0) for g in (0.0, 200.0, 400.0, 800.0, 1000.0))
 CANDIDATES = {"tau_s": (0.1, 0.2, 0.4), "gain_slew_s": (0.01, 0.05), "hysteresis": (0.05, 0.2)}
 
@@ -43,16 +44,13 @@ def _cfg(cfg_dict: dict) -> Config:
     return Config.model_validate(cfg_dict)
 
 
-def job_schedule_cell(cfg_dict: dict, load_g: float, freq_hz: float, n_grid: int, max_evals: int) -> dict:
+def job_schedule_column(cfg_dict: dict, loads_g: list[float], freq_hz: float) -> dict:
     from mrairc_rt.build import build
-    from mrairc_rt.oracle import oracle
-    from mrairc_rt.sim import Scenario
+    from mrairc_rt.oracle import oracle_column
 
     cfg = _cfg(cfg_dict)
-    safe = build(cfg).limits.safe
-    r = oracle(cfg, Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz), n_grid=n_grid,
-               max_evals=max_evals, safe=safe)
-    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+    col = oracle_column(cfg, tuple(loads_g), freq_hz, safe=build(cfg).limits.safe)
+    return {"column": col}
 
 
 def job_oracle(cfg_dict: dict, scenario: dict, n_grid: int, max_evals: int) -> dict:
@@ -180,21 +178,20 @@ def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: s
     t0 = time.perf_counter()
     candidates = candidates or CANDIDATES
     base = cfg.model_dump(mode="json")
-    loads_g = tuple(loads_g or cfg.controller.mmst.bank_loads_g)
+    loads_g = tuple(loads_g or SCHEDULE_LOADS_G)
     state = State(state_path or out.with_suffix(out.suffix + ".state.jsonl"))
     ex, close = make_executor(scheduler, workers)
     try:
-        # stage 1: the schedule
-        jobs = [(_key("cell", base["stage"], base["controller"]["limits"], base["loop"], g, f, oracle_grid,
-                      oracle_evals), job_schedule_cell, (base, g, f, oracle_grid, oracle_evals))
-                for g in loads_g for f in freqs_hz]
-        cells = run_jobs(ex, state, jobs, "schedule (oracle cells)", quiet)
-        it = iter(cells.values())
-        grid = [[next(it) for _ in freqs_hz] for _ in loads_g]
+        # stage 1: the schedule, one continuation column per scan frequency
+        jobs = [(_key("column", base["stage"], base["controller"]["limits"], base["loop"], list(loads_g), f),
+                 job_schedule_column, (base, list(loads_g), f)) for f in freqs_hz]
+        cols = [c["column"] for c in run_jobs(ex, state, jobs, "schedule (oracle columns)", quiet).values()]
         schedule = {"loads_g": list(loads_g), "freqs_hz": list(freqs_hz),
-                    "kd": [[c["kd"] for c in row] for row in grid], "kt": [[c["kt"] for c in row] for row in grid],
-                    "note": f"mrairc-rt tune: oracle gains inside the all-load stable set, 2 um raster, "
-                            f"grid {oracle_grid}x{oracle_evals}"}
+                    "kd": [[cols[j][i]["kd"] for j in range(len(freqs_hz))] for i in range(len(loads_g))],
+                    "kt": [[cols[j][i]["kt"] for j in range(len(freqs_hz))] for i in range(len(loads_g))],
+                    "rms_um": [[cols[j][i]["rms_um"] for j in range(len(freqs_hz))] for i in range(len(loads_g))],
+                    "note": "mrairc-rt tune: oracle gains inside the all-load stable set (continuation in load), "
+                            "2 um raster, 10 um offset"}
         # stage 2: oracle per scenario, then the candidates
         scen = scenario_set(n_random, seed)
         ojobs = [(_key("oracle", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
