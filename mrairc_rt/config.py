@@ -216,7 +216,11 @@ class MmstConfig(Strict):
         if not p.exists():
             raise FileNotFoundError(f"gain schedule not found: {p} (write one with `mrairc-rt tune`)")
         data = yaml.safe_load(p.read_text()) or {}
-        return ScheduleConfig.model_validate(data.get("schedule", data))
+        if isinstance(data, dict) and "controller" in data:  # a config overlay (as configs/schedule.yaml)
+            data = data["controller"].get("mmst", {})
+        if not isinstance(data, dict) or "schedule" not in data:
+            raise ValueError(f"{p}: no schedule (expected controller.mmst.schedule)")
+        return ScheduleConfig.model_validate(data["schedule"])
 
 
 class SafeSetConfig(Strict):
