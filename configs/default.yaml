@@ -1,5 +1,6 @@
 # mrairc-rt default configuration: the paper's stage (Eq. 1), its IRC design (Eqs. 3, 6, 17), MRAIRC with
-# the Eq. 20 adaptation gains, the SIL stage in lockstep, loopback ZeroMQ endpoints.
+# the MMST adaptive law with configs/schedule.yaml (the MIT-rule law keeps the Eq. 20 gains), the SIL stage
+# in lockstep, loopback ZeroMQ endpoints.
 # Every key is optional; unknown keys are errors. See mrairc_rt/config.py for the full schema.
 loop:
   rate_hz: 10000
@@ -11,7 +12,9 @@ controller:
   kt: 258.0                                        # Eq. 17 (Eq. 7 only bounds it)
   reference_discretisation: loop
   adaptation:
-    law: normalized
+    law: mmst                                      # load bank + oracle gain schedule (docs/method.md);
+                                                   # 'normalized' = MIT rule + normalisation + projection,
+                                                   # 'paper' = Eqs. 15-16 as printed
     gamma_d: -8.4e9                                # Eq. 20
     gamma_t: -1.2e9
     rho_d: 4.6e-5                                  # normalisation (docs/method.md)

@@ -160,7 +160,7 @@ def cmd_reproduce(args) -> int:
     from mrairc_rt.reproduce import DOCS_RESULTS, print_table, reproduce, to_markdown
 
     cfg = load_config(args.config)
-    res = reproduce(cfg, quiet=args.quiet)
+    res = reproduce(cfg, quiet=args.quiet, with_oracle=args.oracle)
     if not args.no_write:
         DOCS_RESULTS.parent.mkdir(parents=True, exist_ok=True)
         DOCS_RESULTS.write_text(to_markdown(res))
@@ -222,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--no-write", action="store_true", help="don't write docs/results.md")
+    p.add_argument("--oracle", action="store_true", help="also search the best fixed gains of every grid cell "
+                                                         "(the yardstick; ~2 min on 2 cores)")
     p.add_argument("--plots", default=None, metavar="DIR", help="write the figures as PNGs into DIR "
                                                                 "(needs matplotlib: pip install 'mrairc-rt[plots]')")
 

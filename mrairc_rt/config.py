@@ -146,7 +146,7 @@ class HalConfig(Strict):
 
 
 class AdaptationConfig(Strict):
-    law: Literal["paper", "normalized", "mmst"] = "normalized"
+    law: Literal["paper", "normalized", "mmst"] = "mmst"
     gamma_d: float = -8.4e9
     gamma_t: float = -1.2e9
     # normalisation scales: the RMS of s_d, s_t for a 2 um / 10 Hz raster on the nominal loop (measured);

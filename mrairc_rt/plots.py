@@ -23,9 +23,10 @@ DPI = 120
 FREQS_HZ = (5.0, 10.0, 20.0)
 LOADS_G = (0.0, 200.0, 400.0, 800.0, 1000.0)
 # one colour per controller, the same in every figure
-COLORS = {"irc": "tab:blue", "mrairc": "tab:red", "mrairc-paper": "tab:green", "oracle": "black",
-          "ref": "0.35"}
-LABELS = {"irc": "IRC", "mrairc": "MRAIRC (default law)", "mrairc-paper": "MRAIRC (paper, literal)",
+COLORS = {"irc": "tab:blue", "mrairc": "tab:red", "mrairc-mit": "tab:orange", "mrairc-paper": "tab:green",
+          "oracle": "black", "ref": "0.35"}
+LABELS = {"irc": "IRC", "mrairc": "MRAIRC (default: MMST)", "mrairc-mit": "MRAIRC (MIT, normalised)",
+          "mrairc-paper": "MRAIRC (paper, literal)",
           "oracle": "oracle (best fixed-gain IRC)"}
 
 
@@ -103,7 +104,7 @@ def _plot_fig6(mpl, cfg: Config, res: dict, path: Path) -> Path:
     kd_des, kt_des = float(des["kd"]), float(des["kt"])
     cfg6 = _fig6_config(cfg)
     built6 = build(cfg6)
-    laws = ("mrairc", "mrairc-paper")
+    laws = ("mrairc-mit", "mrairc-paper")
     fig, ax = _new_figure(mpl, 2, len(laws), sharex=True)
     start_colors = {0.5: "tab:blue", 1.5: "tab:orange"}
     settle = {(r["controller"], float(r["start"])): r for r in res.get("fig6", [])}
@@ -225,7 +226,7 @@ def _plot_fig9(mpl, res: dict, path: Path) -> Path:
     freqs = sorted({k[0] for k in cell}) or list(FREQS_HZ)
     loads = sorted({k[1] for k in cell}) or list(LOADS_G)
     oracle = {(float(o["freq_hz"]), float(o["load_g"])): o for o in (res.get("oracle") or [])}
-    ctrls = [c for c in ("irc", "mrairc", "mrairc-paper") if any(k[2] == c for k in cell)]
+    ctrls = [c for c in ("irc", "mrairc", "mrairc-mit", "mrairc-paper") if any(k[2] == c for k in cell)]
     series = ctrls + (["oracle"] if oracle else [])
     n = len(series)
     width = 0.8 / n

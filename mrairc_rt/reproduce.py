@@ -15,7 +15,7 @@ from mrairc_rt.sim import Scenario, simulate
 
 FREQS_HZ = (5.0, 10.0, 20.0)
 LOADS_G = (0.0, 200.0, 400.0, 800.0, 1000.0)
-CONTROLLERS = ("irc", "mrairc", "mrairc-paper")
+CONTROLLERS = ("irc", "mrairc", "mrairc-mit", "mrairc-paper")
 
 # What the paper reports (um). Simulation: Fig. 7 only. Experiment: Sec. V.C (10 Hz ranges over 0-1000 g,
 # 20 Hz / 1000 g maxima); Fig. 9's other bars are not given as numbers in the text.
@@ -44,7 +44,29 @@ def settle_time(t: np.ndarray, x: np.ndarray, target: float, tol: float = 0.02) 
     return float(t[idx[-1] + 1]) if len(idx) else 0.0
 
 
-def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0) -> dict:
+def _oracle_cell(args):
+    cfg_dict, f, g = args
+    from mrairc_rt.oracle import oracle
+
+    return oracle(Config.model_validate(cfg_dict), Scenario(controller="irc", load_g=g, freq_hz=f))
+
+
+def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False) -> list[dict]:
+    """The oracle (best fixed gains) of every grid cell, in parallel processes (~2 min on 2 cores)."""
+    import concurrent.futures as cf
+
+    jobs = [(cfg.model_dump(mode="json"), f, g) for f in FREQS_HZ for g in LOADS_G]
+    out = []
+    with cf.ProcessPoolExecutor(workers) as ex:
+        for i, r in enumerate(ex.map(_oracle_cell, jobs)):
+            _progress(i + 1, len(jobs), f"oracle {r['freq_hz']:g} Hz {r['load_g']:g} g", quiet)
+            out.append(r)
+    if not quiet:
+        sys.stderr.write("\n")
+    return out
+
+
+def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0, with_oracle: bool = False) -> dict:
     t0 = time.perf_counter()
     built = build(cfg)
     grid_jobs = [(f, g, c) for f in FREQS_HZ for g in LOADS_G for c in CONTROLLERS]
@@ -67,7 +89,7 @@ def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0) -> dict:
         update={"safe_set": lc.safe_set.model_copy(update={"loads_g": (0.0,)})})})})
     built6 = build(cfg6)
     for j, start in enumerate((0.5, 1.5)):
-        for law in ("mrairc", "mrairc-paper"):
+        for law in ("mrairc-mit", "mrairc-paper"):
             _progress(len(grid_jobs) + j, n, f"fig6 start x{start} {law}", quiet)
             sc = Scenario(controller=law, load_g=0.0, freq_hz=10.0, hold_s=0.0, scan_s=1.0,
                           kd0=des.kd * start, kt0=des.kt * start)
@@ -85,6 +107,8 @@ def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0) -> dict:
                 "paper": PAPER_SIM_10HZ_1000G.get(c)} for c in CONTROLLERS}
     loaded = [(f, g) for f in FREQS_HZ for g in LOADS_G if g > 0]
     better = [(f, g) for f, g in loaded if cell[(f, g, "mrairc")]["rms_um"] < cell[(f, g, "irc")]["rms_um"]]
+    better_mit = [(f, g) for f, g in loaded
+                  if cell[(f, g, "mrairc-mit")]["rms_um"] < cell[(f, g, "irc")]["rms_um"]]
     checks = {
         "irc_10hz_1000g_within_20pct": all(
             abs(fig7["irc"][k] / PAPER_SIM_10HZ_1000G["irc"][k] - 1) <= 0.2 for k in ("max_um", "rms_um")),
@@ -92,17 +116,25 @@ def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0) -> dict:
         "mrairc_10hz_1000g_max_le_0.048": fig7["mrairc"]["max_um"] <= 0.048,
         "mrairc_rms_below_irc_loaded_cells": f"{len(better)}/{len(loaded)}",
         "mrairc_loaded_cells_not_better": [f"{f:g} Hz / {g:g} g" for f, g in loaded if (f, g) not in better],
+        "mrairc_mit_rms_below_irc_loaded_cells": f"{len(better_mit)}/{len(loaded)}",
         "no_default_cell_diverges": all(r["stable"] for r in grid if r["controller"] != "mrairc-paper"),
+        "mrairc_10hz_1000g": {k: fig7["mrairc"][k] for k in ("max_um", "rms_um")},
         "paper_literal_cells_diverged": [f"{r['freq_hz']:g} Hz / {r['load_g']:g} g" for r in grid
                                          if r["controller"] == "mrairc-paper" and not r["stable"]],
         "fig6_settle_within_0.5s": all(
             r["kd_settle_s"] is not None and r["kt_settle_s"] is not None and max(r["kd_settle_s"],
                                                                                 r["kt_settle_s"]) <= 0.5
-            for r in fig6 if r["controller"] == "mrairc"),
+            for r in fig6 if r["controller"] == "mrairc-mit"),
     }
-    return {"design": {"kd": des.kd, "kt": des.kt, "d": des.d}, "grid": grid, "fig6": fig6, "fig7": fig7,
+    out = {"design": {"kd": des.kd, "kt": des.kt, "d": des.d}, "grid": grid, "fig6": fig6, "fig7": fig7,
             "paper_experiment": PAPER_EXP, "checks": checks, "wall_s": time.perf_counter() - t0,
             "scan_s": scan_s}
+    if with_oracle:
+        out["oracle"] = grid_oracle(cfg, quiet=quiet)
+        ratios = [cell[(o["freq_hz"], o["load_g"], "mrairc")]["rms_um"] / o["rms_um"] for o in out["oracle"]]
+        out["checks"]["mrairc_over_oracle_worst"] = max(ratios)
+        out["checks"]["mrairc_over_oracle_cells_le_1.25"] = f"{sum(r <= 1.25 for r in ratios)}/{len(ratios)}"
+    return out
 
 
 def _f(x) -> str:
@@ -128,15 +160,27 @@ def to_markdown(res: dict) -> str:
         p = v["paper"] or {}
         lines.append(f"| {c} | {_f(v['max_um'])} | {_f(v['rms_um'])} | {_f(p.get('max_um'))} | "
                      f"{_f(p.get('rms_um'))} |")
+    ora = {(o["freq_hz"], o["load_g"]): o for o in res.get("oracle", [])}
     lines += ["", "## Fig. 9 grid (simulation)", "",
-              "| f (Hz) | load (g) | IRC MAX | IRC RMS | MRAIRC MAX | MRAIRC RMS | MRAIRC/IRC RMS | literal MAX | "
-              "literal RMS | MRAIRC kd, kt final |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "RMS (MAX) in um. `mrairc` = the default MMST law; `mrairc-mit` = MIT rule with normalisation and "
+              "projection; `literal` = Eqs. 15-16 with Eq. 20's gains as printed"
+              + ("; `oracle` = the best fixed-gain IRC for the cell (numerical search)." if ora else "."), "",
+              "| f (Hz) | load (g) | IRC | mrairc | mrairc-mit | literal |" + (" oracle |" if ora else "")
+              + " mrairc/IRC |" + (" mrairc/oracle |" if ora else "") + " mrairc kd, kt |",
+              "|---|---|---|---|---|---|" + ("---|" if ora else "") + "---|" + ("---|" if ora else "") + "---|"]
     for f in FREQS_HZ:
         for g in LOADS_G:
-            i, m, p = (cell[(f, g, c)] for c in CONTROLLERS)
-            lines.append(f"| {f:g} | {g:g} | {_f(i['max_um'])} | {_f(i['rms_um'])} | {_f(m['max_um'])} | "
-                         f"{_f(m['rms_um'])} | {m['rms_um'] / i['rms_um']:.2f} | {_f(p['max_um'])} | "
-                         f"{_f(p['rms_um'])} | {m['kd_final']:.0f}, {m['kt_final']:.0f} |")
+            i, m, mit, p = (cell[(f, g, c)] for c in CONTROLLERS)
+            row = (f"| {f:g} | {g:g} | {_f(i['rms_um'])} ({_f(i['max_um'])}) | {_f(m['rms_um'])} ({_f(m['max_um'])}) "
+                   f"| {_f(mit['rms_um'])} ({_f(mit['max_um'])}) | {_f(p['rms_um'])} ({_f(p['max_um'])}) |")
+            if ora:
+                o = ora[(f, g)]
+                row += f" {_f(o['rms_um'])} ({_f(o['max_um'])}) |"
+            row += f" {m['rms_um'] / i['rms_um']:.2f} |"
+            if ora:
+                row += f" {m['rms_um'] / ora[(f, g)]['rms_um']:.2f} |"
+            row += f" {m['kd_final']:.0f}, {m['kt_final']:.0f} |"
+            lines.append(row)
     lines += ["", "Paper, experiment (Sec. V.C; Fig. 9's bars are not given as numbers):", ""]
     lines += [f"- {k}: {v}" for k, v in res["paper_experiment"].items()]
     lines += ["", "## Fig. 6: convergence on the nominal plant (10 Hz raster from t = 0)", "",

@@ -31,17 +31,25 @@ def test_mrairc_10hz_1000g_rms_at_least_as_good_as_paper(res):
 
 def test_default_mrairc_never_diverges_and_gains_stay_bounded(res):
     for r in res["grid"]:
-        if r["controller"] == "mrairc":
+        if r["controller"] in ("mrairc", "mrairc-mit"):
             assert r["stable"], r
             assert all(math.isfinite(r[k]) for k in ("kd_min", "kd_max", "kt_min", "kt_max"))
             assert 100 <= r["kd_min"] and r["kd_max"] <= 20000 and 10 <= r["kt_min"] and r["kt_max"] <= 2000
 
 
-def test_mrairc_beats_irc_on_the_heavy_loads(res):
-    # the paper's claim; at 400 g the paper's reference model makes MRAIRC worse here (docs/method.md)
+def test_mrairc_beats_irc_in_every_loaded_cell(res):
+    # the paper's claim (Fig. 9), for the default law
+    for f in (5.0, 10.0, 20.0):
+        for g in (200.0, 400.0, 800.0, 1000.0):
+            assert _cell(res, f, g, "mrairc")["rms_um"] < _cell(res, f, g, "irc")["rms_um"], (f, g)
+
+
+def test_mit_law_beats_irc_on_the_heavy_loads(res):
+    # the MIT-rule law with the paper's reference model: better at 800-1000 g; at 400 g the reference model
+    # itself asks for worse gains (docs/method.md)
     for f in (5.0, 10.0, 20.0):
         for g in (800.0, 1000.0):
-            assert _cell(res, f, g, "mrairc")["rms_um"] < _cell(res, f, g, "irc")["rms_um"]
+            assert _cell(res, f, g, "mrairc-mit")["rms_um"] < _cell(res, f, g, "irc")["rms_um"]
 
 
 def test_literal_law_diverges_under_1000g(res):
@@ -49,16 +57,16 @@ def test_literal_law_diverges_under_1000g(res):
     assert not _cell(res, 10.0, 1000.0, "mrairc-paper")["stable"]
 
 
-def test_no_load_mrairc_equals_irc(res):
+def test_no_load_mit_law_equals_irc(res):
     # on the nominal plant with the design gains the exact reference model gives eps = 0: no adaptation
     for f in (5.0, 10.0):
-        m, i = _cell(res, f, 0.0, "mrairc"), _cell(res, f, 0.0, "irc")
+        m, i = _cell(res, f, 0.0, "mrairc-mit"), _cell(res, f, 0.0, "irc")
         assert m["rms_um"] == pytest.approx(i["rms_um"], rel=1e-3)
 
 
 def test_fig6_gains_settle_within_2pct_in_half_a_second(res):
     for r in res["fig6"]:
-        if r["controller"] == "mrairc":
+        if r["controller"] == "mrairc-mit":
             assert r["kd_settle_s"] is not None and r["kd_settle_s"] <= 0.5, r
             assert r["kt_settle_s"] is not None and r["kt_settle_s"] <= 0.5, r
             assert r["kd_final"] == pytest.approx(res["design"]["kd"], rel=0.02)
