@@ -320,11 +320,12 @@ class LoadBank:
     (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
 
     __slots__ = ("loads_g", "lam", "beta", "z", "J", "alpha", "n", "spread_floor", "hysteresis", "_pu", "_py",
-                 "rel_spread")
+                 "rel_spread", "coords")
 
     def __init__(self, loads_g: tuple[float, ...], poles_residues: tuple[tuple[complex, complex], ...],
                  ts_s: float, tau_s: float = 0.2, spread_floor_um2: float = 1e-8, hysteresis: float = 0.1,
-                 prefilter: Tf | None = None, rel_spread: float = 0.05) -> None:
+                 prefilter: Tf | None = None, rel_spread: float = 0.05,
+                 coords: tuple[float, ...] | None = None) -> None:
         if len(loads_g) < 2 or list(loads_g) != sorted(loads_g):
             raise ValueError("the bank needs at least two loads, in increasing order")
         if not tau_s > 0:
@@ -338,6 +339,11 @@ class LoadBank:
         self.alpha = min(1.0, ts_s / tau_s)
         self.spread_floor = spread_floor_um2
         self.rel_spread = rel_spread
+        # model-space coordinates of the bank (e.g. cumulative response distance between neighbours): the
+        # refinement between models is done in them, where J is close to a parabola, not in grams
+        self.coords = tuple(coords) if coords is not None else self.loads_g
+        if len(self.coords) != len(self.loads_g) or list(self.coords) != sorted(set(self.coords)):
+            raise ValueError("coords must be strictly increasing, one per load")
         self.hysteresis = hysteresis
         # the same low-pass on the drive and on the measurement (it commutes with every linear predictor), so the
         # models are compared only in the band where they differ: an unmodelled high mode is kept out
@@ -380,12 +386,16 @@ class LoadBank:
             i = ic
             jmin = J[ic]
         if 0 < i < self.n - 1:
-            a, b, c = J[i - 1], jmin, J[i + 1]
-            den = a - 2.0 * b + c
-            off = 0.5 * (a - c) / den if den > 0 else 0.0
-            off = max(-0.5, min(0.5, off))
-            step = loads[i + 1] - loads[i] if off > 0 else loads[i] - loads[i - 1]
-            return loads[i] + off * step
+            x = self.coords
+            xa, xb, xc = x[i - 1], x[i], x[i + 1]
+            ja, jb, jc = J[i - 1], jmin, J[i + 1]
+            num = (xb - xa) ** 2 * (jb - jc) - (xb - xc) ** 2 * (jb - ja)
+            den = (xb - xa) * (jb - jc) - (xb - xc) * (jb - ja)
+            xs = xb - 0.5 * num / den if den != 0 else xb
+            xs = min(max(xs, 0.5 * (xa + xb)), 0.5 * (xb + xc))  # stay within half a cell of the best model
+            j = i - 1 if xs < xb else i
+            w = (xs - x[j]) / (x[j + 1] - x[j])
+            return loads[j] + w * (loads[j + 1] - loads[j])
         return loads[i]
 
 
@@ -493,9 +503,16 @@ class Mmst(Mrairc):
                     self.load_est_g = est
                     self._retarget()
             self._count = c
-            a = self._slew
-            self.kd += a * (self._kd_target - self.kd)
-            self.kt += a * (self._kt_target - self.kt)
+            dk = self._kd_target - self.kd
+            dt = self._kt_target - self.kt
+            if dk or dt:
+                if -1e-3 < dk < 1e-3 and -1e-4 < dt < 1e-4:
+                    self.kd, self.kt = self._kd_target, self._kt_target
+                else:
+                    # every step of the slew is projected too: the straight path between two stable gain
+                    # points can leave the stable set (kd rising before kt has come down)
+                    a = self._slew
+                    self.kd, self.kt = self._project(self.kd + a * dk, self.kt + a * dt)
         return u
 
 

@@ -34,27 +34,34 @@ def _unconstrained(cfg: Config) -> Config:
 
 
 def oracle_column(cfg: Config, loads_g: tuple[float, ...], freq_hz: float, safe=None, n_grid: int = 10,
-                  first_evals: int = 80, next_evals: int = 40, coarse: int = 6, jump: float = 0.85) -> list[dict]:
+                  first_evals: int = 80, next_evals: int = 40, coarse: int = 6, jump: float = 0.85,
+                  robust_g: float = 0.0) -> list[dict]:
     """Oracle gains along increasing loads at one scan frequency, by continuation: a thorough search at the
     first load, then each next load starts from the previous optimum (Nelder-Mead in log gains). The RMS
     surface is a narrow, bumpy valley with many near-equal optima; continuation follows ONE branch of it, so
     the table is smooth in load and interpolating between rows stays near the valley. A coarse grid is also
-    evaluated at each load and taken instead only when it is clearly better (by the factor ``jump``)."""
+    evaluated at each load and taken instead only when it is clearly better (by the factor ``jump``).
+    With ``robust_g`` > 0 each row minimises the WORST RMS over the loads load - robust_g, load, load + robust_g
+    (clipped to the table's range): gains that hold up when the load estimate is off, or between rows."""
     cfg = _unconstrained(cfg)
     built = build(cfg)
     out = []
     prev = None
+    lo_g, hi_g = min(loads_g), max(loads_g)
+    d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
     for load in loads_g:
         sc = Scenario(controller="irc", load_g=load, freq_hz=freq_hz)
-        plant = cfg.stage.model_for(load)
-        d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
+        around = sorted({min(hi_g, max(lo_g, load + k * robust_g)) for k in (-1, 0, 1)})
+        scs = [Scenario(controller="irc", load_g=g, freq_hz=freq_hz) for g in around]
+        plants = [cfg.stage.model_for(g) for g in around]
 
         def ok(kd, kt):
-            return is_stable(plant, d, kd, kt, ts, delay, 1e-4) and (safe is None or safe.contains(kd, kt))
+            return all(is_stable(p, d, kd, kt, ts, delay, 1e-4) for p in plants) and (
+                safe is None or safe.contains(kd, kt))
 
         def f(x):
             kd, kt = math.exp(x[0]), math.exp(x[1])
-            return _rms(cfg, built, sc, kd, kt)[0] if ok(kd, kt) else 1e3
+            return max(_rms(cfg, built, c, kd, kt)[0] for c in scs) if ok(kd, kt) else 1e3
 
         cands = []
         n = n_grid if prev is None else coarse
@@ -75,7 +82,8 @@ def oracle_column(cfg: Config, loads_g: tuple[float, ...], freq_hz: float, safe=
         prev = (float(x[0]), float(x[1]))
         kd, kt = math.exp(prev[0]), math.exp(prev[1])
         r, s = _rms(cfg, built, sc, kd, kt)
-        out.append({"load_g": load, "freq_hz": freq_hz, "kd": kd, "kt": kt, "rms_um": r, "max_um": s["max_um"]})
+        out.append({"load_g": load, "freq_hz": freq_hz, "kd": kd, "kt": kt, "rms_um": r, "max_um": s["max_um"],
+                    "worst_rms_um": float(f(prev)) if robust_g > 0 else r})
     return out
 
 

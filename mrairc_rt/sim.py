@@ -89,6 +89,11 @@ def summarize(log: RunLog, freq_hz: float, periods_metric: float = 2.0,
     out.update({"kd_final": float(log.kd[-1]), "kt_final": float(log.kt[-1]),
                 "kd_min": float(np.min(log.kd)), "kd_max": float(np.max(log.kd)),
                 "kt_min": float(np.min(log.kt)), "kt_max": float(np.max(log.kt))})
+    # parameter drift: the largest relative deviation of kd, kt from their value 2 s into the run (runs >= 4 s)
+    k0 = int(round(2.0 / log.ts_s))
+    if log.stable and len(log.kd) >= 2 * k0:
+        for name, g in (("kd", log.kd), ("kt", log.kt)):
+            out[f"{name}_drift"] = float(np.max(np.abs(g[k0:] / g[k0] - 1.0)))
     if not all(math.isfinite(out[k]) for k in ("kd_final", "kt_final")):
         out["stable"] = False
     return out

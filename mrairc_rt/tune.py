@@ -44,12 +44,15 @@ def _cfg(cfg_dict: dict) -> Config:
     return Config.model_validate(cfg_dict)
 
 
+ROBUST_G = 50.0  # each schedule row holds for loads +-50 g around it (estimate error, between rows)
+
+
 def job_schedule_column(cfg_dict: dict, loads_g: list[float], freq_hz: float) -> dict:
     from mrairc_rt.build import build
     from mrairc_rt.oracle import oracle_column
 
     cfg = _cfg(cfg_dict)
-    col = oracle_column(cfg, tuple(loads_g), freq_hz, safe=build(cfg).limits.safe)
+    col = oracle_column(cfg, tuple(loads_g), freq_hz, safe=build(cfg).limits.safe, coarse=4, robust_g=ROBUST_G)
     return {"column": col}
 
 
@@ -77,9 +80,9 @@ def _scenario_args(d: dict) -> dict:
 
 
 # ---- the scenario set -----------------------------------------------------------------------------------------
-def scenario_set(n_random: int, seed: int, controller: str = "mrairc") -> list[dict]:
+def scenario_set(n_random: int, seed: int, controller: str = "mrairc", grid=PAPER_GRID) -> list[dict]:
     """The paper's grid plus ``n_random`` seeded draws from the envelope."""
-    out = [dict(controller=controller, load_g=g, freq_hz=f) for f, g in PAPER_GRID]
+    out = [dict(controller=controller, load_g=g, freq_hz=f) for f, g in grid]
     rng = np.random.default_rng(seed)
     for i in range(n_random):
         amp = float(np.exp(rng.uniform(np.log(0.2), np.log(10.0))))
@@ -171,10 +174,28 @@ def make_executor(scheduler: str | None, workers: int):
 
 
 # ---- the tuner ------------------------------------------------------------------------------------------------
+def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool) -> dict:
+    """Stage 1: one oracle continuation column per scan frequency (jobs in parallel)."""
+    jobs = [(_key("column", base["stage"], base["controller"]["limits"], base["loop"], list(loads_g), f, ROBUST_G),
+             job_schedule_column, (base, list(loads_g), f)) for f in freqs_hz]
+    cols = [c["column"] for c in run_jobs(ex, state, jobs, "schedule (oracle columns)", quiet).values()]
+    n_f = len(freqs_hz)
+    return {"loads_g": list(loads_g), "freqs_hz": list(freqs_hz),
+            "kd": [[cols[j][i]["kd"] for j in range(n_f)] for i in range(len(loads_g))],
+            "kt": [[cols[j][i]["kt"] for j in range(n_f)] for i in range(len(loads_g))],
+            "rms_um": [[cols[j][i]["rms_um"] for j in range(n_f)] for i in range(len(loads_g))],
+            "note": f"mrairc-rt tune: gains inside the all-load stable set minimising the worst RMS over load "
+                    f"+-{ROBUST_G:g} g (continuation in load), 2 um raster, 10 um offset"}
+
+
 def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: str | None = None,
          workers: int = 2, state_path: Path | None = None, quiet: bool = False, oracle_grid: int = 8,
          oracle_evals: int = 40, candidates: dict | None = None, loads_g: tuple[float, ...] | None = None,
-         freqs_hz: tuple[float, ...] = FREQS_HZ) -> dict:
+         freqs_hz: tuple[float, ...] = FREQS_HZ, schedule_mode: str = "reuse", grid=PAPER_GRID) -> dict:
+    """Stage 1 (``schedule_mode="compute"``) recomputes the gain schedule, ``"reuse"`` takes the configured one
+    (configs/schedule.yaml); stage 2 always runs."""
+    if schedule_mode not in ("reuse", "compute"):
+        raise ValueError(f"schedule_mode must be 'reuse' or 'compute', got {schedule_mode!r}")
     t0 = time.perf_counter()
     candidates = candidates or CANDIDATES
     base = cfg.model_dump(mode="json")
@@ -182,18 +203,12 @@ def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: s
     state = State(state_path or out.with_suffix(out.suffix + ".state.jsonl"))
     ex, close = make_executor(scheduler, workers)
     try:
-        # stage 1: the schedule, one continuation column per scan frequency
-        jobs = [(_key("column", base["stage"], base["controller"]["limits"], base["loop"], list(loads_g), f),
-                 job_schedule_column, (base, list(loads_g), f)) for f in freqs_hz]
-        cols = [c["column"] for c in run_jobs(ex, state, jobs, "schedule (oracle columns)", quiet).values()]
-        schedule = {"loads_g": list(loads_g), "freqs_hz": list(freqs_hz),
-                    "kd": [[cols[j][i]["kd"] for j in range(len(freqs_hz))] for i in range(len(loads_g))],
-                    "kt": [[cols[j][i]["kt"] for j in range(len(freqs_hz))] for i in range(len(loads_g))],
-                    "rms_um": [[cols[j][i]["rms_um"] for j in range(len(freqs_hz))] for i in range(len(loads_g))],
-                    "note": "mrairc-rt tune: oracle gains inside the all-load stable set (continuation in load), "
-                            "2 um raster, 10 um offset"}
+        if schedule_mode == "reuse":
+            schedule = cfg.controller.mmst.load_schedule().model_dump(mode="json")
+        else:
+            schedule = compute_schedule(ex, state, base, loads_g, freqs_hz, quiet)
         # stage 2: oracle per scenario, then the candidates
-        scen = scenario_set(n_random, seed)
+        scen = scenario_set(n_random, seed, grid=grid)
         ojobs = [(_key("oracle", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
                   (base, s, oracle_grid, oracle_evals)) for s in scen]
         oracles = list(run_jobs(ex, state, ojobs, "oracle per scenario", quiet).values())
@@ -218,7 +233,7 @@ def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: s
         rs = res[i * n:(i + 1) * n]
         stable = all(r["stable"] for r in rs)
         ratios = [r["rms_um"] / o["rms_um"] if r["stable"] else math.inf for r, o in zip(rs, oracles)]
-        grid_r = ratios[:len(PAPER_GRID)]
+        grid_r = ratios[:len(grid)]
         table.append({"params": c, "stable_all": stable, "worst_ratio": max(ratios), "worst_grid_ratio": max(grid_r),
                       "median_ratio": float(np.median(ratios))})
     # deterministic choice: worst ratio, then median, then the candidate order
@@ -247,6 +262,8 @@ def add_arguments(p) -> None:
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786)")
     p.add_argument("--workers", type=int, default=2, help="local worker processes")
     p.add_argument("--state", default=None, help="resume file (default OUT.state.jsonl)")
+    p.add_argument("--schedule", choices=("reuse", "compute"), default="reuse",
+                   help="reuse the configured gain schedule (default) or recompute it (stage 1, ~5 min)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
 
@@ -259,7 +276,8 @@ def main(args) -> int:
     cfg = load_config(args.config)
     out = Path(args.out)
     res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
-               state_path=Path(args.state) if args.state else None, quiet=args.quiet)
+               state_path=Path(args.state) if args.state else None, quiet=args.quiet,
+               schedule_mode=args.schedule)
     summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "scheduler", "seed")}
     if args.json:
         from mrairc_rt.cli import _json

@@ -1,0 +1,97 @@
+"""MMST building blocks against independent computations: the gain schedule's interpolation (scipy), the load
+bank's estimate on open-loop data of a known load, its immunity to a DC offset, and no decision without
+excitation."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.interpolate import RegularGridInterpolator
+
+from hal.sil import SilStage
+from mrairc_rt.build import build, build_bank
+from mrairc_rt.config import load_config
+from mrairc_rt.controllers import GainSchedule, Mmst
+
+CFG = load_config()
+
+
+def test_schedule_interpolation_matches_scipy_bilinear_in_load_and_log_frequency():
+    rng = np.random.default_rng(0)
+    loads = (0.0, 100.0, 300.0, 700.0)
+    freqs = (2.0, 5.0, 20.0)
+    kd = rng.uniform(500, 5000, (4, 3))
+    kt = rng.uniform(100, 300, (4, 3))
+    sch = GainSchedule(loads, freqs, tuple(map(tuple, kd)), tuple(map(tuple, kt)))
+    ikd = RegularGridInterpolator((loads, np.log(freqs)), kd)
+    ikt = RegularGridInterpolator((loads, np.log(freqs)), kt)
+    for load, f in [(0.0, 2.0), (50.0, 3.0), (299.0, 19.0), (650.0, 5.0), (700.0, 20.0)]:
+        a, b = sch.lookup(load, f)
+        assert a == pytest.approx(float(ikd([load, math.log(f)])[0]), rel=1e-12)
+        assert b == pytest.approx(float(ikt([load, math.log(f)])[0]), rel=1e-12)
+    # outside the table: clamped to its edge
+    assert sch.lookup(5000.0, 100.0) == pytest.approx((kd[-1, -1], kt[-1, -1]))
+
+
+def test_schedule_rejects_bad_tables():
+    with pytest.raises(ValueError):
+        GainSchedule((0.0, 100.0), (10.0,), ((1.0,),), ((1.0,), (2.0,)))
+    with pytest.raises(ValueError):
+        GainSchedule((100.0, 0.0), (10.0,), ((1.0,), (1.0,)), ((1.0,), (2.0,)))
+    with pytest.raises(ValueError):
+        GainSchedule((0.0, 100.0), (10.0,), ((1.0,), (math.nan,)), ((1.0,), (2.0,)))
+
+
+def _open_loop(load_g: float, offset_um: float = 0.0, n: int = 8000, excite: bool = True):
+    """Drive the SIL stage (not the bank's code) with a square-ish excitation; return (y, u applied)."""
+    ts = CFG.ts_s
+    st = SilStage(ts, load_g, models=CFG.stage.explicit_models(), initial_u_v=20.0)
+    st.configure()
+    st.activate()
+    ys, us = [], []
+    for k in range(n):
+        u = 20.0 + (2.0 if (k // 500) % 2 else -2.0) * excite
+        y = st.read() + offset_um
+        ys.append(y)
+        us.append(st._u_pending_v)  # what the plant will see over the next sample (delay 1)
+        st.write(u)
+    return ys, us
+
+
+@pytest.mark.parametrize("load_g", [0.0, 450.0, 1050.0, 1500.0])
+def test_bank_identifies_a_bank_load_from_open_loop_data(load_g):
+    bank = build_bank(CFG)
+    ys, us = _open_loop(load_g)
+    bank.settle(20.0, ys[0])
+    for y, u in zip(ys, us):
+        bank.step(y, u)
+    assert bank.estimate(0.0) == pytest.approx(load_g, abs=40.0)
+
+
+def test_bank_ignores_a_dc_offset_of_the_measurement():
+    bank = build_bank(CFG)
+    ys, us = _open_loop(750.0, offset_um=0.8)  # e.g. an unmodelled mode's static gain, creep
+    bank.settle(20.0, ys[0])
+    for y, u in zip(ys, us):
+        bank.step(y, u)
+    assert bank.estimate(0.0) == pytest.approx(750.0, abs=40.0)
+
+
+def test_bank_makes_no_decision_without_excitation():
+    bank = build_bank(CFG)
+    ys, us = _open_loop(1000.0, excite=False)
+    bank.settle(20.0, ys[0])
+    for y, u in zip(ys, us):
+        bank.step(y, u)
+    assert bank.estimate(300.0) is None
+
+
+def test_mmst_scan_frequency_is_validated():
+    c = build(CFG)
+    from mrairc_rt.build import make_mrairc
+
+    m = make_mrairc(CFG, c)
+    assert isinstance(m, Mmst)
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError):
+            m.set_scan_freq(bad)
