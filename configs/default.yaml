@@ -19,6 +19,11 @@ controller:
     gamma_t: -1.2e9
     rho_d: 4.6e-5                                  # normalisation (docs/method.md)
     rho_t: 5.6e-4
+  mmst:                                            # chosen by `mrairc-rt tune` (configs/tuned.yaml)
+    tau_s: 0.1
+    gain_slew_s: 0.01
+    hysteresis: 0.05
+    schedule_file: schedule.yaml
 hal:
   driver: sil
   safe_u_v: 0.0

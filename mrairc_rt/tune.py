@@ -44,7 +44,7 @@ def _cfg(cfg_dict: dict) -> Config:
     return Config.model_validate(cfg_dict)
 
 
-ROBUST_G = 50.0  # each schedule row holds for loads +-50 g around it (estimate error, between rows)
+ROBUST_G = 25.0  # each schedule row holds for loads +-25 g around it (estimate error, between rows)
 
 
 def job_schedule_column(cfg_dict: dict, loads_g: list[float], freq_hz: float) -> dict:
