@@ -27,8 +27,12 @@
 #
 # `docker stop` sends SIGTERM: the daemon ramps the drive to the safe value over cfg.loop.ramp_to_safe_s,
 # closes the HAL, prints a final {"event": "exit", ...} JSON line and exits 0 (well inside the 10 s grace).
-# Overrides: append daemon arguments, e.g. `... mrairc-rt daemon --config /app/configs/default.yaml
-# --command-endpoint tcp://0.0.0.0:5555 --telemetry-endpoint tcp://0.0.0.0:5556 --set hal.sil.load_g=1000`.
+# Overrides: append daemon arguments, e.g. `... mrairc-rt daemon --command-endpoint tcp://0.0.0.0:5555
+# --telemetry-endpoint tcp://0.0.0.0:5556 --set hal.sil.load_g=1000`.
+# Configs: `pip install .` ships configs/ inside the package (mrairc_rt/configs, see pyproject.toml), so the
+# daemon finds default.yaml and schedule.yaml with no --config. To use your own, mount a directory with the same
+# files and point MRAIRC_CONFIG_DIR at it (`-v $PWD/myconfigs:/configs -e MRAIRC_CONFIG_DIR=/configs`), or pass
+# --config FILE (a relative controller.mmst.schedule_file is still looked up in the configs directory).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -41,6 +45,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY hal ./hal
 COPY mrairc_rt ./mrairc_rt
+# configs/ goes into the wheel as package data (mrairc_rt/configs)
 COPY configs ./configs
 RUN pip install . \
     && useradd --system --no-create-home mrairc
@@ -51,6 +56,5 @@ STOPSIGNAL SIGTERM
 
 # Runs as root inside the container so that the capabilities granted above (SYS_NICE, IPC_LOCK) apply;
 # use `--user mrairc` when none are granted.
-# The config is passed explicitly: a non-editable install does not carry configs/ next to the package.
-CMD ["mrairc-rt", "daemon", "--config", "/app/configs/default.yaml", \
-     "--command-endpoint", "tcp://0.0.0.0:5555", "--telemetry-endpoint", "tcp://0.0.0.0:5556"]
+# Configuration: the installed package's configs/default.yaml (or $MRAIRC_CONFIG_DIR/default.yaml).
+CMD ["mrairc-rt", "daemon", "--command-endpoint", "tcp://0.0.0.0:5555", "--telemetry-endpoint", "tcp://0.0.0.0:5556"]

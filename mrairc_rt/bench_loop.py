@@ -8,7 +8,18 @@ loop's CPU when there is another one. After a warm-up it resets the daemon's sta
     ticks, missed, miss_rate, late_p50_us, late_p99_us, late_p999_us, late_max_us,
     compute_p50_us, compute_p99_us, stalls, longest_stall_ms
 
-plus the command round trip (cmd_rtt_p50_ms, cmd_rtt_p99_ms) and the subscriber's received/gaps.
+plus the command round trip (cmd_rtt_p50_ms, cmd_rtt_p99_ms, cmd_rtt_p999_ms, cmd_rtt_max_ms: send to reply,
+time-stamped as soon as the reply is there, before any telemetry is decoded) and the same without the requests
+that overlapped one of the daemon's stall episodes (``*_no_stall``, ``commands_overlapping_stalls``; the
+episodes come from ``status {"stall_log": true}`` in the same CLOCK_MONOTONIC), and the subscriber's
+received/gaps/missing.
+
+Options: ``--record FILE`` runs ``mrairc-rt record --out FILE`` beside the subscriber for the whole run and
+reads the file back (``clients.recorder``: lost samples counted by sequence number over the measured
+window); ``--raw-out FILE`` writes every request's (send, reply) ns and the stall episodes; the client's own
+scheduling is SCHED_OTHER unless ``--client-fifo PRIO`` or ``--client-slice-us US`` (a SCHED_OTHER client on a
+busy CPU can wait up to a scheduler tick, 1/CONFIG_HZ, for each wake-up: that is the client's latency, not
+the daemon's, and these options tell the two apart).
 
 ``--vs-cyclictest`` then (after the daemon has exited, never concurrently) runs
 ``cyclictest -m -p <prio> -a <cpu> -i <period_us> -D <seconds> -h <max_us> -q`` on the same CPU at the same
@@ -52,7 +63,8 @@ def _pct(values, q):
 
 # ---- the daemon under load -----------------------------------------------------------------------------
 def run_loop_bench(seconds: float, config: str | None = None, settings: list[str] | None = None,
-                   cmd_rate: float = 100.0, warmup_s: float = 2.0, log=None) -> dict:
+                   cmd_rate: float = 100.0, warmup_s: float = 2.0, log=None, record: str | None = None,
+                   raw_out: str | None = None, client_slice_us: float = 0.0, client_fifo: int = 0) -> dict:
     import zmq  # noqa: PLC0415
 
     from mrairc_rt import protocol as proto  # noqa: PLC0415
@@ -67,12 +79,18 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
         argv += ["--set", s]
     errf = tempfile.TemporaryFile()
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=errf, text=True)
+    recorder = None
     try:
         ready = _wait_ready(proc, errf, 90.0)
         cpu = ready.get("cpu")
         if cpu is not None:
             rt.confine_to_other_cpus(int(cpu))  # this process stays off the loop's CPU where possible
         log(f"daemon pid {ready['pid']} ready on CPU {cpu}; warnings: {ready.get('warnings') or 'none'}")
+        if record:  # `mrairc-rt record` beside the subscriber (its own process; inherits the CPU mask)
+            recorder = subprocess.Popen([sys.executable, "-m", "mrairc_rt.recorder", "--out", record, "--quiet",
+                                         "--telemetry-endpoint", tel_ep], stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            log(f"recorder pid {recorder.pid} -> {record}")
         ctx = zmq.Context()
         sub = ctx.socket(zmq.SUB)
         sub.setsockopt(zmq.RCVHWM, 200000)
@@ -88,6 +106,16 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
             return s
 
         req = new_req()
+        # the client's own scheduling (this process's threads, incl. its ZeroMQ I/O thread; not the daemon's)
+        client_sched = "SCHED_OTHER"
+        if client_fifo > 0:
+            st_ = rt.fifo_threads(rt.thread_ids(), client_fifo, "bench client threads")
+            client_sched = f"SCHED_FIFO {client_fifo}" if st_.ok else f"SCHED_OTHER (FIFO refused: {st_.detail})"
+        elif client_slice_us > 0:
+            st_ = rt.fair_slice(client_slice_us)
+            client_sched = f"SCHED_OTHER, {client_slice_us:g} us slice" if st_.ok else \
+                f"SCHED_OTHER (slice refused: {st_.detail})"
+        log(f"client scheduling: {client_sched}")
         poller = zmq.Poller()
         poller.register(sub, zmq.POLLIN)
         poller.register(req, zmq.POLLIN)
@@ -110,16 +138,23 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
                     counters["blocks"] += 1
                 next_seq[0] = s1
 
-        def request(payload: bytes, timeout_s: float = 2.0):
+        def request(payload: bytes, timeout_s: float = 2.0, stamps: list | None = None):
+            """Send, wait for the reply; the subscriber is drained while waiting, but the reply is taken
+            (and time-stamped) first when both are ready, so the RTT is not inflated by decoding telemetry."""
             nonlocal req
+            ts = time.perf_counter_ns()
             req.send(payload)
             t_end = time.monotonic() + timeout_s
             while True:
                 ev = dict(poller.poll(max(0, int((t_end - time.monotonic()) * 1000))))
+                if req in ev:
+                    raw = req.recv()
+                    tr = time.perf_counter_ns()
+                    if stamps is not None:
+                        stamps.append((ts, tr))
+                    return proto.decode_message(raw)
                 if sub in ev:
                     drain_sub(True)
-                if req in ev:
-                    return proto.decode_message(req.recv())
                 if time.monotonic() >= t_end:
                     poller.unregister(req)
                     req.close(0)
@@ -132,9 +167,23 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
         while time.monotonic() < t_end:
             if sub.poll(100):
                 drain_sub(False)
+        if recorder is not None:  # the recorder must be receiving before the measured window starts
+            import os  # noqa: PLC0415
+
+            t_end = time.monotonic() + 60.0
+            while os.path.getsize(record) <= 8 if os.path.exists(record) else True:
+                if recorder.poll() is not None or time.monotonic() > t_end:
+                    raise RuntimeError(f"the recorder did not start: {recorder.stderr.read()[-2000:]}")
+                if sub.poll(100):
+                    drain_sub(False)
         if request(proto.encode_request("reset_stats")) is None:
             raise RuntimeError("daemon did not answer reset_stats")
-        rtts: list[float] = []
+        st0 = request(status_req)
+        if st0 is None:
+            raise RuntimeError("daemon did not answer status")
+        seq_start = int(st0["seq"])
+        next_seq[0] = None  # count the subscriber's gaps from here on
+        stamps: list[tuple[int, int]] = []
         timeouts = 0
         sent = 0
         period = 1.0 / cmd_rate if cmd_rate > 0 else None
@@ -146,13 +195,10 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
             if now >= t_stop:
                 break
             if period is not None and now >= t_next:
-                ts = time.perf_counter()
-                r = request(status_req)
+                r = request(status_req, stamps=stamps)
                 sent += 1
                 if r is None:
                     timeouts += 1
-                else:
-                    rtts.append((time.perf_counter() - ts) * 1e3)
                 t_next += period
                 if t_next < time.monotonic():  # fell behind: next slot from now, no burst
                     t_next = time.monotonic() + period
@@ -161,9 +207,10 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
             ev = dict(poller.poll(max(0, int(wait * 1000))))
             if sub in ev:
                 drain_sub(True)
-        st = request(status_req, 5.0)
+        st = request(proto.encode_request("status", fresh=True, stall_log=True), 5.0)
         if st is None:
             raise RuntimeError("daemon did not answer the final status")
+        seq_end = int(st["seq"])
         t = st["timing"]
         loop = {k: t[k] for k in LOOP_KEYS}
         # drain what is still in flight, then stop the daemon cleanly
@@ -171,6 +218,10 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
         while time.monotonic() < t_end:
             if sub.poll(50):
                 drain_sub(True)
+        rec = None
+        if recorder is not None:
+            rec = _stop_recorder(recorder, record, seq_start, seq_end)
+            recorder = None
         request(proto.encode_request("shutdown"))
         sub.close(0)
         req.close(0)
@@ -180,23 +231,81 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
         except subprocess.TimeoutExpired:
             proc.terminate()
             out, _ = proc.communicate(timeout=10)
-        clients = {"cmd_rtt_p50_ms": _pct(rtts, 50), "cmd_rtt_p99_ms": _pct(rtts, 99),
-                   "cmd_rtt_max_ms": max(rtts) if rtts else None, "commands_sent": sent,
-                   "command_timeouts": timeouts, "received": counters["received"], "gaps": counters["gaps"],
-                   "missing": counters["missing"]}
+        stall_eps = st.get("stall_log", {}).get("episodes", [])
+        clients = rtt_stats(stamps, stall_eps)
+        if raw_out:
+            with open(raw_out, "w") as f:
+                json.dump({"clock": "CLOCK_MONOTONIC ns", "requests": stamps, "stall_episodes": stall_eps,
+                           "stall_log_dropped": st.get("stall_log", {}).get("dropped")}, f)
+        clients.update({"commands_sent": sent, "command_timeouts": timeouts, "received": counters["received"],
+                        "gaps": counters["gaps"], "missing": counters["missing"]})
+        if rec is not None:
+            clients["recorder"] = rec
         setup = {"seconds": seconds, "rate_hz": st["rate_hz"], "cpu": cpu, "cmd_rate_hz": cmd_rate,
+                 "client_sched": client_sched,
                  "rt": {s["name"]: s["ok"] for s in st["rt"]}, "warnings": st["warnings"],
                  "daemon_exit_code": proc.returncode,
                  **{k: t.get(k) for k in ("compute_max_us", "spare_work_p99_us", "spare_work_max_us",
                                           "tel_flush_p50_us", "tel_flush_p99_us", "cmd_step_p50_us",
-                                          "cmd_step_p99_us", "cmd_step_max_us", "overruns")},
+                                          "cmd_step_p99_us", "cmd_step_max_us", "overruns", "overruns_after_cmd",
+                                          "missed_after_cmd", "cmd_ticks", "percentiles_age_ms")},
                  "sched_fifo_priority": _prio_from(st)}
         return {"loop": loop, "clients": clients, "setup": setup}
     finally:
+        if recorder is not None and recorder.poll() is None:
+            recorder.kill()
+            recorder.wait(5)
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
         errf.close()
+
+
+def rtt_stats(stamps: list, stall_episodes: list, margin_ns: int = 0) -> dict:
+    """Command round trips from (send, receive) perf_counter_ns pairs: all of them, and without the requests
+    whose interval overlaps one of the daemon's stall episodes ([start, end] in the same CLOCK_MONOTONIC
+    ns, ``status {"stall_log": true}``), i.e. the machine's freezes separated from the command path."""
+    rtts = [(b - a) * 1e-6 for a, b in stamps]
+    eps = sorted((int(a) - margin_ns, int(b) + margin_ns) for a, b in stall_episodes)
+    clean, hit = [], 0
+    for (a, b), r in zip(stamps, rtts):
+        if any(ea <= b and a <= eb for ea, eb in eps):
+            hit += 1
+        else:
+            clean.append(r)
+    return {"cmd_rtt_p50_ms": _pct(rtts, 50), "cmd_rtt_p99_ms": _pct(rtts, 99),
+            "cmd_rtt_p999_ms": _pct(rtts, 99.9), "cmd_rtt_max_ms": max(rtts) if rtts else None,
+            "cmd_rtt_p50_ms_no_stall": _pct(clean, 50), "cmd_rtt_p99_ms_no_stall": _pct(clean, 99),
+            "cmd_rtt_max_ms_no_stall": max(clean) if clean else None,
+            "commands_overlapping_stalls": hit, "stall_episodes": len(eps)}
+
+
+def _stop_recorder(p: subprocess.Popen, path: str, seq_start: int, seq_end: int) -> dict:
+    """SIGTERM the recorder (clean close), read its file back and count what it lost in [seq_start, seq_end)
+    by sequence numbers."""
+    import numpy as np  # noqa: PLC0415
+
+    from mrairc_rt.recorder import read_recording  # noqa: PLC0415
+
+    p.terminate()
+    try:
+        out, err = p.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, err = p.communicate(timeout=5)
+    r = read_recording(path)
+    info = r["info"]
+    seq = r["seq"]
+    inwin = seq[(seq >= seq_start) & (seq < seq_end)]
+    uniq = np.unique(inwin)
+    expected = seq_end - seq_start
+    return {"file": path, "exit_code": p.returncode, "records": info["records"], "blocks": info["blocks"],
+            "samples": info["samples"], "gaps": info["gaps"], "missing": info["missing"],
+            "torn_tail": info["torn_tail"], "corrupt": info["corrupt"],
+            "seq_first": int(seq[0]) if len(seq) else None, "seq_last": int(seq[-1]) if len(seq) else None,
+            "window": [seq_start, seq_end], "window_expected": expected, "window_recorded": int(len(uniq)),
+            "window_lost": int(expected - len(uniq)), "duplicates": int(len(inwin) - len(uniq)),
+            "monotonic": bool(np.all(np.diff(seq) == 1)) if len(seq) > 1 else True}
 
 
 def _prio_from(st: dict):
@@ -305,6 +414,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cmd-rate", type=float, default=100.0, help="status commands per second (default 100)")
     parser.add_argument("--warmup-s", type=float, default=2.0)
     parser.add_argument("--cyclictest", metavar="PATH", default=None, help="cyclictest binary")
+    parser.add_argument("--record", metavar="FILE", default=None,
+                        help="also run `mrairc-rt record --out FILE` beside the subscriber for the whole run, then "
+                             "read the file back and count lost samples by sequence number (clients.recorder)")
+    parser.add_argument("--client-slice-us", type=float, default=0.0, metavar="US",
+                        help="run this client's threads SCHED_OTHER with a short EEVDF slice (Linux >= 6.12), so "
+                             "they are not kept waiting up to a scheduler tick on a busy CPU (default: off)")
+    parser.add_argument("--client-fifo", type=int, default=0, metavar="PRIO",
+                        help="run this client's threads SCHED_FIFO at PRIO (below the loop's; default: off)")
+    parser.add_argument("--raw-out", metavar="FILE", default=None,
+                        help="write every request's (send, reply) CLOCK_MONOTONIC ns and the daemon's stall "
+                             "episodes as JSON")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -313,7 +433,8 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, _parse_set(args.set))
     log = (lambda m: print(f"bench loop: {m}", file=sys.stderr)) if not args.json else (lambda m: None)
-    res = run_loop_bench(args.seconds, args.config, args.set, args.cmd_rate, args.warmup_s, log)
+    res = run_loop_bench(args.seconds, args.config, args.set, args.cmd_rate, args.warmup_s, log, args.record, args.raw_out,
+                         args.client_slice_us, args.client_fifo)
     if not args.vs_cyclictest:
         out = dict(res["loop"])
         out.update(res["clients"])
@@ -348,11 +469,17 @@ def _print_table(out: dict) -> None:
         for k in LOOP_KEYS:
             print(f"{k:18s} {_fmt(out['loop'][k]):>12s} {_fmt(ct.get(k)):>12s} "
                   f"{_fmt((out['ratios'] or {}).get(k)):>8s}")
-        extra = out["clients"]
+        extra = dict(out["clients"])
+        rec = extra.pop("recorder", None)
+        if rec is not None:
+            extra["recorder_window_lost"] = rec["window_lost"]
     else:
         for k in LOOP_KEYS:
             print(f"{k:18s} {_fmt(out[k]):>12s}")
-        extra = {k: out[k] for k in ("cmd_rtt_p50_ms", "cmd_rtt_p99_ms", "received", "gaps")}
+        extra = {k: out[k] for k in ("cmd_rtt_p50_ms", "cmd_rtt_p99_ms", "cmd_rtt_p99_ms_no_stall",
+                                     "commands_overlapping_stalls", "received", "gaps")}
+        if "recorder" in out:
+            extra["recorder_window_lost"] = out["recorder"]["window_lost"]
     for k, v in extra.items():
         print(f"{k:18s} {_fmt(v):>12s}")
 

@@ -5,6 +5,7 @@ into the plain objects the RT path uses. Validation happens here, at load/comman
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -16,7 +17,37 @@ from hal.models import EQ1, SecondOrderModel
 from hal.presets import MAX_LOAD_G, LoadRule
 from hal.stage import BoucWen, ExtraMode
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: environment variable naming the configs directory (overrides the lookup below)
+CONFIG_DIR_ENV = "MRAIRC_CONFIG_DIR"
+#: installed package (wheel): the top-level configs/ is shipped as package data under mrairc_rt/configs
+#: (pyproject.toml, [tool.setuptools] package-dir), so there is one copy of the files, never two
+_PACKAGE_CONFIGS = Path(__file__).resolve().parent / "configs"
+#: source checkout / editable install: configs/ next to the package
+_SOURCE_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def config_dir() -> Path:
+    """The configs directory: ``$MRAIRC_CONFIG_DIR`` if set, else the package's own (installed wheel), else
+    the source tree's ``configs/``. Raises FileNotFoundError saying what to set when there is none."""
+    env = os.environ.get(CONFIG_DIR_ENV)
+    if env:
+        p = Path(env).expanduser()
+        if not p.is_dir():
+            raise FileNotFoundError(f"{CONFIG_DIR_ENV}={env!r} is not a directory (it must name the directory "
+                                    f"holding default.yaml and schedule.yaml)")
+        return p.resolve()
+    for p in (_PACKAGE_CONFIGS, _SOURCE_CONFIGS):
+        if (p / "default.yaml").is_file():
+            return p
+    raise FileNotFoundError(f"no mrairc-rt configs directory: looked in {_PACKAGE_CONFIGS} (installed package) "
+                            f"and {_SOURCE_CONFIGS} (source checkout); set {CONFIG_DIR_ENV}=/path/to/configs "
+                            f"or pass --config FILE")
+
+
+try:  # as found at import (the functions below look again, so a later MRAIRC_CONFIG_DIR is honoured)
+    CONFIG_DIR = config_dir()
+except FileNotFoundError:
+    CONFIG_DIR = _PACKAGE_CONFIGS
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 
 
@@ -186,10 +217,11 @@ class MmstConfig(Strict):
     """Multiple models, switching and tuning (law: mmst): see controllers.Mmst and docs/method.md."""
 
     bank_loads_g: tuple[float, ...] = tuple(float(x) for x in range(0, 1501, 150))
-    tau_s: float = Field(0.2, gt=0, le=10)
+    # tau_s, gain_slew_s, hysteresis: chosen by `mrairc-rt tune` (seed 0, 55 scenarios; configs/tuned.yaml)
+    tau_s: float = Field(0.1, gt=0, le=10)
     decide_every: int = Field(50, ge=1, le=100000)
-    gain_slew_s: float = Field(0.02, ge=0, le=10)
-    hysteresis: float = Field(0.1, ge=0, lt=1)
+    gain_slew_s: float = Field(0.01, ge=0, le=10)
+    hysteresis: float = Field(0.05, ge=0, lt=1)
     spread_floor_um2: float = Field(1e-8, ge=0)
     # band-pass (Butterworth, 2nd order each side) on u and y before the models are compared: keeps out DC-gain
     # mismatch (creep, hysteresis offsets, an extra mode's static gain) and unmodelled high modes. None = off
@@ -212,9 +244,11 @@ class MmstConfig(Strict):
         if self.schedule is not None:
             return self.schedule
         p = Path(self.schedule_file)
-        p = p if p.is_absolute() else CONFIG_DIR / p
+        p = p if p.is_absolute() else config_dir() / p
         if not p.exists():
-            raise FileNotFoundError(f"gain schedule not found: {p} (write one with `mrairc-rt tune`)")
+            raise FileNotFoundError(f"gain schedule not found: {p} (write one with `mrairc-rt tune`; a relative "
+                                    f"controller.mmst.schedule_file is looked up in the configs directory, "
+                                    f"${CONFIG_DIR_ENV} if set)")
         data = yaml.safe_load(p.read_text()) or {}
         if isinstance(data, dict) and "controller" in data:  # a config overlay (as configs/schedule.yaml)
             data = data["controller"].get("mmst", {})
@@ -301,7 +335,7 @@ class Config(Strict):
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
     """Load and validate a YAML config (default: configs/default.yaml); ``overrides`` is a nested dict
     merged over the file before validation."""
-    p = Path(path) if path is not None else DEFAULT_CONFIG
+    p = Path(path) if path is not None else config_dir() / "default.yaml"
     try:
         data = yaml.safe_load(p.read_text()) or {}
     except FileNotFoundError:

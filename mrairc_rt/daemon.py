@@ -17,10 +17,21 @@ Spare time (after the tick, before the deadline), in priority order:
        ticks, never per tick;
     2. end-of-scan bookkeeping (flush the partial block, hand the scan's samples to the metrics worker);
     3. one chunk of a trajectory being prepared (``TRAJ_CHUNK`` samples, numpy);
-    4. every ``poll_every`` ticks, if enough time remains: at most one command (NOBLOCK recv on a ROUTER
-       socket, explicit validation in ``protocol``, NOBLOCK reply);
-    5. results from the metrics worker, the stats topic (~1 Hz), and a young-generation gc collection.
+    4. commands, looked for after every tick (ZMQ_EVENTS, ~1 us): while enough time remains, a request is
+       received (NOBLOCK recv on a ROUTER socket), validated (``protocol``) and answered (NOBLOCK reply), up to
+       ``MAX_CMDS_PER_TICK`` per tick. ``status`` is answered in two short budget-checked steps (usually in the
+       same tick): live fields plus the cached timing percentiles, then the encoding (its fixed part packed
+       once); ``status`` with ``fresh``/``histograms`` recomputes the percentiles first, over a few ticks;
+    5. results from the metrics worker; one histogram's percentiles re-summarised into the cache (each of the
+       five at least every ``PCT_REFRESH_NS``); the stats topic (~1 Hz, from the cache); a young-generation gc
+       collection.
     Work that needs a budget waits for a tick with enough slack (forced after ``STARVE_TICKS``).
+
+Stall episodes (overruns beyond ``STALL_NS``, e.g. VM freezes) are also kept as [start, end] in
+CLOCK_MONOTONIC ns (a ring of the last ``STALL_LOG``; ``status {"stall_log": true}``), so that a client can
+separate the machine's freezes from its own measurements. ZeroMQ's I/O thread (on the helper CPUs) runs
+SCHED_FIFO below the loop when the loop got SCHED_FIFO, so that replies and telemetry do not wait for a busy
+helper CPU's scheduler tick.
 
 The scan metrics (Eqs. 21-22, ``mrairc_rt.metrics.scan_metrics``) cost milliseconds, so they run in a
 small helper *process* (``metrics_worker_main``) fed over a ZeroMQ PAIR socket; if it is unavailable the
@@ -65,6 +76,12 @@ TRAJ_CHUNK = 1000  # samples per trajectory-building step
 STARVE_TICKS = 2000  # budgeted work is forced after waiting this many ticks
 STATS_PERIOD_S = 1.0
 GC_YOUNG_THRESHOLD = 5000
+#: the timing percentiles are kept in a cache, one histogram re-summarised per spare-time step, so that each
+#: of them is at most about this old (status and stats answer at once from the cache)
+PCT_REFRESH_NS = 20_000_000
+IO_PRIORITY_BELOW_LOOP = 40  # ZeroMQ's I/O thread runs SCHED_FIFO at the loop's priority minus this (>= 1)
+STALL_LOG = 256  # stall episodes kept (ring; a power of two), for status {"stall_log": true}
+MAX_CMDS_PER_TICK = 4  # commands handled back to back in one tick's spare time (while the budget allows)
 
 
 # ---- trajectories (pure, unit-tested) --------------------------------------------------------------------
@@ -269,7 +286,6 @@ class Daemon:
         self.y_hi = float(cfg.loop.y_fault_max_um)
         self.block = int(cfg.zmq.telemetry_block)
         self.max_req = min(proto.MAX_REQUEST_BYTES, int(cfg.zmq.max_message_bytes))
-        self.poll_every = max(1, int(round(cfg.loop.rate_hz / 2500.0)))
         p = self.period_ns
         # spare-time budgets: start a job only when at least this much time is left before the deadline
         self.cmd_budget_ns = min(70_000, int(0.7 * p))
@@ -278,7 +294,7 @@ class Daemon:
         self.step_budget_ns = min(50_000, int(0.5 * p))
         self._cmd_job = None
         self._cmd_wait = 0
-        self._stats_job = None
+        self._stats_due = False
         self._stats_wait = 0
         # state -------------------------------------------------------------------------------------------
         self._st = self.ST_RUN
@@ -320,7 +336,7 @@ class Daemon:
         self._bi = 0
         self.seq = 0
         self._block_map = {"v": proto.PROTOCOL_VERSION, "seq0": 0, "n": B, "ts_s": self.ts_s,
-                           "controller": self.ctrl.name}
+                           "controller": self.ctrl.name, "law": self._law(), "load_est_g": None}
         self._block_map.update(self._cols)
         self._packer = msgpack.Packer(use_bin_type=True)
         # counters ---------------------------------------------------------------------------------------
@@ -332,6 +348,23 @@ class Daemon:
         self.work = hist()  # spare-time work per tick (no sum kept)
         self.flush_h = hist()  # pack + send of one telemetry block
         self.cmd_h = hist()  # one command step (recv, handle, reply; or one step of a multi-tick reply)
+        #: name -> histogram, in the order the percentile cache refreshes them
+        self._hists = (("late", self.late), ("compute", self.compute), ("work", self.work),
+                       ("flush", self.flush_h), ("cmd", self.cmd_h))
+        self._pct: dict[str, tuple] = {}  # name -> (p50, p99, p999) in us (None when empty)
+        self._pct_fields: dict[str, float | None] = {}  # the same as timing keys (late_p50_us, ...)
+        self._timing_static = {"stall_threshold_ms": STALL_NS / 1e6, "histogram_bin_us": self.late.bin_ns / 1000.0,
+                               "histogram_max_us": self.late.edge_ns(self.late.nbins) / 1000.0}
+        self._pct_ns: dict[str, int] = {}  # name -> perf_counter_ns when its percentiles were computed
+        self._pct_i = 0
+        self._pct_next_ns = 0
+        # stall episodes (ring): [start, end] in perf_counter_ns (CLOCK_MONOTONIC): the end of the tick
+        # before the stall and the end of the late tick
+        self._stall_a = array("q", bytes(8 * STALL_LOG))
+        self._stall_b = array("q", bytes(8 * STALL_LOG))
+        self._stall_n = 0
+        self._status_static: dict | None = None
+        self._status_static_packed: tuple[bytes, int] = (b"", 0)
         self._reset_counters()
         self.n_cmds = 0
         self.n_cmd_errors = 0
@@ -343,6 +376,7 @@ class Daemon:
         self.gc_young_runs = 0
         self.rt_setup: rt.RtSetup | None = None
         self.rt_extra: list[rt.RtStep] = []
+        self._zmq_tids: set[int] = set()
         self.t_start_ns = 0
         self._update = self.ctrl.update
         self._handlers = {name: getattr(self, "_cmd_" + name) for name in proto.COMMANDS}
@@ -358,14 +392,23 @@ class Daemon:
         self.stalls = 0
         self.longest_stall_ns = 0
         self.overruns = 0
+        self.overruns_after_cmd = 0
+        self.cmd_ticks = 0
+        self.missed_after_cmd = 0
+        self._stall_n = 0
         self._stats_last = (0, 0, 0)
-        self.t_stats_reset_ns = time.perf_counter_ns()
+        now = time.perf_counter_ns()
+        self.t_stats_reset_ns = now
+        for name, _h in self._hists:  # the histograms are empty: so are their percentiles (exact)
+            self._set_pct(name, (None, None, None), now)
 
     # ---- start-up --------------------------------------------------------------------------------------
     def _open_sockets(self) -> None:
         z = self.cfg.zmq
+        before = rt.thread_ids()
         self.ctx = zmq.Context(io_threads=1)
-        c = self.ctx.socket(zmq.ROUTER)
+        c = self.ctx.socket(zmq.ROUTER)  # the first socket starts the context's threads (I/O, reaper)
+        self._zmq_tids = rt.thread_ids() - before
         c.setsockopt(zmq.LINGER, 0)
         c.setsockopt(zmq.MAXMSGSIZE, int(z.max_message_bytes))
         c.setsockopt(zmq.RCVHWM, 1000)
@@ -405,6 +448,9 @@ class Daemon:
             return 2
         try:
             self.rt_setup = rt.setup_realtime(rt_cpu, lc.sched_fifo_priority, lc.lock_memory, lc.cpu_dma_latency)
+            if any(s.name == "sched_fifo" and s.ok for s in self.rt_setup.steps):
+                io_prio = max(1, lc.sched_fifo_priority - IO_PRIORITY_BELOW_LOOP)
+                self.rt_setup.add(rt.fifo_threads(self._zmq_tids, io_prio, "ZeroMQ threads"))
             warnings = [s.warning for s in self.rt_extra if s.warning] + self.rt_setup.warnings
             for w in warnings:
                 print(f"mrairc-rt daemon: warning: {w}", file=sys.stderr)
@@ -456,15 +502,23 @@ class Daemon:
         fine_ns, coarse_ns, coarse_off = late_h.fine_ns, late_h.coarse_ns, late_h.coarse_off
         nb = late_h.nbins
         late_bins, comp_bins = late_h.bins, comp_h.bins
-        poll_every = self.poll_every
         ST_RUN, ST_FAULT = self.ST_RUN, self.ST_FAULT
+        stall_a, stall_b = self._stall_a, self._stall_b
+        stall_mask = STALL_LOG - 1
+        pct_step_ns = PCT_REFRESH_NS // len(self._hists)
+        cmd_budget = self.cmd_budget_ns
+        step_budget = self.step_budget_ns
+        cmd_events = self.cmd_sock.getsockopt
+        EVENTS, POLLIN = zmq.EVENTS, zmq.POLLIN
         t_start = clk()
         self.t_start_ns = t_start
         self.t_stats_reset_ns = t_start
         next_stats = t_start + int(STATS_PERIOD_S * 1e9)
         nxt = t_start + period
-        k_poll = 0
+        self._pct_next_ns = t_start
         t_spare = 0
+        t_prev = t_start  # end of the previous tick (start of a stall window)
+        cmd_ran = False  # the previous spare time ran a command step (overruns after it are counted apart)
         work_bins = self.work.bins
         work_h = self.work
         while True:
@@ -582,13 +636,22 @@ class Daemon:
                 nxt += kmiss * period
                 self.missed += kmiss
                 self.overruns += 1
+                if cmd_ran:
+                    self.overruns_after_cmd += 1
+                    self.missed_after_cmd += kmiss
                 over = t1 - deadline
                 if over > STALL_NS:
                     self.stalls += 1
                     if over > self.longest_stall_ns:
                         self.longest_stall_ns = over
+                    j = self._stall_n & stall_mask
+                    stall_a[j] = t_prev
+                    stall_b[j] = t1
+                    self._stall_n += 1
             # ---- spare time -------------------------------------------------------------------------------
             t_spare = t1
+            t_prev = t1
+            cmd_ran = False
             if self._bi >= B:
                 self._flush_block()
             if self._stop_done:
@@ -607,31 +670,44 @@ class Daemon:
                 self._build_wait += 1
                 if nxt - clk() > self.build_budget_ns or self._build_wait > STARVE_TICKS:
                     self._build_step()
-            if self._cmd_job is not None:  # a command whose reply is built over several ticks
+            # commands: looked for after every tick, answered in this tick's spare time while it has room;
+            # a reply built in steps (status) goes on in the same tick, one budget check per step
+            if self._cmd_job is not None or cmd_events(EVENTS) & POLLIN:
                 self._cmd_wait += 1
-                if nxt - clk() > self.step_budget_ns or self._cmd_wait > STARVE_TICKS:
-                    self._step_cmd_job()
-            else:
-                k_poll += 1
-                if k_poll >= poll_every and (nxt - clk() > self.cmd_budget_ns or k_poll > STARVE_TICKS):
-                    k_poll = 0
+                n_cmd = 0
+                while True:
+                    if self._cmd_job is not None:
+                        if not (nxt - clk() > step_budget or self._cmd_wait > STARVE_TICKS):
+                            break
+                        cmd_ran = True
+                        self._step_cmd_job()
+                        continue
+                    if (n_cmd >= MAX_CMDS_PER_TICK or not cmd_events(EVENTS) & POLLIN
+                            or not (nxt - clk() > cmd_budget or self._cmd_wait > STARVE_TICKS)):
+                        break
+                    self._cmd_wait = 0
+                    cmd_ran = True
                     self._poll_command()
                     if self._shutdown_requested and self._st != self.ST_STOPPING:
                         self._begin_stop("shutdown command")
+                    n_cmd += 1
+                if cmd_ran:
+                    self.cmd_ticks += 1
             if self.ticks & 127 == 0:
                 self._poll_worker()
-            if self._stats_job is None:
-                if t1 >= next_stats:
-                    next_stats = t1 + int(STATS_PERIOD_S * 1e9)
-                    self._stats_job = self._stats_gen()
-                    self._stats_wait = 0
-            else:
+            # timing percentiles: one histogram re-summarised per step (~15 us), each every PCT_REFRESH_NS
+            if t1 >= self._pct_next_ns and nxt - clk() > step_budget:
+                self._refresh_pct_step()
+                self._pct_next_ns = t1 + pct_step_ns
+            if t1 >= next_stats:
+                self._stats_due = True
+                next_stats = t1 + int(STATS_PERIOD_S * 1e9)
+            if self._stats_due:
                 self._stats_wait += 1
-                if nxt - clk() > self.step_budget_ns or self._stats_wait > STARVE_TICKS:
-                    try:
-                        next(self._stats_job)
-                    except StopIteration:
-                        self._stats_job = None
+                if nxt - clk() > step_budget or self._stats_wait > STARVE_TICKS:
+                    self._stats_due = False
+                    self._stats_wait = 0
+                    self._send_stats()
             if self.ticks & 1023 == 512:
                 if gc.get_count()[0] > GC_YOUNG_THRESHOLD and nxt - clk() > self.gc_budget_ns:
                     gc.collect(0)
@@ -811,6 +887,7 @@ class Daemon:
         m["seq0"] = self.seq - n
         m["n"] = n
         m["controller"] = self.ctrl.name
+        m["load_est_g"] = getattr(self.ctrls["mrairc"], "load_est_g", None)
         if n == self.block:
             payload = self._packer.pack(m)
         else:  # partial block (end of a scan / shutdown): slices, off the per-tick path
@@ -837,43 +914,86 @@ class Daemon:
         except zmq.ZMQError:
             self.tel_send_errors += 1
 
+    def _refresh_pct_step(self) -> None:
+        """Spare time: recompute the percentiles of the next histogram in turn (one numpy cumsum + search)."""
+        i = self._pct_i
+        name, h = self._hists[i]
+        self._pct_i = (i + 1) % len(self._hists)
+        self._pct_refresh(name, h)
+
+    _PCT_KEYS = {"late": ("late_p50_us", "late_p99_us", "late_p999_us"),
+                 "compute": ("compute_p50_us", "compute_p99_us", "compute_p999_us"),
+                 "work": (None, "spare_work_p99_us", "spare_work_p999_us"),
+                 "flush": ("tel_flush_p50_us", "tel_flush_p99_us", None),
+                 "cmd": ("cmd_step_p50_us", "cmd_step_p99_us", None)}
+
+    def _pct_refresh(self, name: str, h: rt.Histogram) -> None:
+        now = time.perf_counter_ns()
+        ps = h.percentiles_ns((50, 99, 99.9)) if h.count else (None, None, None)
+        self._set_pct(name, tuple(None if v is None else round(v / 1000.0, 3) for v in ps), now)
+
+    def _set_pct(self, name: str, values: tuple, now: int) -> None:
+        self._pct[name] = values
+        self._pct_ns[name] = now
+        for k, v in zip(self._PCT_KEYS[name], values):
+            if k is not None:
+                self._pct_fields[k] = v
+
     def _timing_gen(self):
-        """The timing figures, one histogram per step (each summary costs ~30 us)."""
-        lat = self.late.summary_us()
-        yield
-        com = self.compute.summary_us()
-        yield
-        wk = self.work.summary_us()
-        yield
-        fl = self.flush_h.summary_us()
-        cm = self.cmd_h.summary_us()
-        yield
-        return {"ticks": self.ticks, "missed": self.missed,
-                "miss_rate": self.missed / max(1, self.ticks + self.missed),
-                "overruns": self.overruns, "stalls": self.stalls,
-                "longest_stall_ms": round(self.longest_stall_ns / 1e6, 3),
-                "late_p50_us": lat["p50"], "late_p99_us": lat["p99"], "late_p999_us": lat["p999"],
-                "late_max_us": lat["max"], "late_mean_us": lat["mean"], "late_overflow": lat["overflow"],
-                "compute_p50_us": com["p50"], "compute_p99_us": com["p99"], "compute_p999_us": com["p999"],
-                "compute_max_us": com["max"], "compute_mean_us": com["mean"],
-                "spare_work_p99_us": wk["p99"], "spare_work_p999_us": wk["p999"], "spare_work_max_us": wk["max"],
-                "tel_flush_p50_us": fl["p50"], "tel_flush_p99_us": fl["p99"], "tel_flush_max_us": fl["max"],
-                "cmd_step_p50_us": cm["p50"], "cmd_step_p99_us": cm["p99"], "cmd_step_max_us": cm["max"],
-                "stall_threshold_ms": STALL_NS / 1e6, "histogram_bin_us": lat["bin_us"],
-                "histogram_max_us": lat["max_tracked_us"],
-                "since_s": round((time.perf_counter_ns() - self.t_stats_reset_ns) * 1e-9, 3)}
+        """Exact timing figures: every histogram re-summarised now, one per step (each ~15 us)."""
+        for name, h in self._hists:
+            self._pct_refresh(name, h)
+            yield
+        return self._timing_now()
+
+    def _timing_now(self) -> dict:
+        """The timing figures at once: live counters, max, mean and counts; percentiles from the cache
+        (each refreshed in spare time at least every PCT_REFRESH_NS; ``percentiles_age_ms`` says how old the
+        oldest one is)."""
+        now = time.perf_counter_ns()
+        late, comp = self.late, self.compute
+        n_l, n_c = late.count, comp.count
+        d = {"ticks": self.ticks, "missed": self.missed,
+             "miss_rate": self.missed / max(1, self.ticks + self.missed),
+             "overruns": self.overruns, "stalls": self.stalls,
+             "overruns_after_cmd": self.overruns_after_cmd, "missed_after_cmd": self.missed_after_cmd,
+             "cmd_ticks": self.cmd_ticks,
+             "longest_stall_ms": round(self.longest_stall_ns * 1e-6, 3),
+             "late_max_us": round(late.max_ns * 1e-3, 3) if n_l else None,
+             "late_mean_us": round(late.sum_ns / n_l * 1e-3, 3) if n_l else None, "late_overflow": late.overflow,
+             "compute_max_us": round(comp.max_ns * 1e-3, 3) if n_c else None,
+             "compute_mean_us": round(comp.sum_ns / n_c * 1e-3, 3) if n_c else None}
+        d.update(self._pct_fields)
+        h = self.work
+        d["spare_work_max_us"] = round(h.max_ns * 1e-3, 3) if h.count else None
+        h = self.flush_h
+        d["tel_flush_max_us"] = round(h.max_ns * 1e-3, 3) if h.count else None
+        h = self.cmd_h
+        d["cmd_step_max_us"] = round(h.max_ns * 1e-3, 3) if h.count else None
+        d["percentiles_age_ms"] = round((now - min(self._pct_ns.values())) * 1e-6, 3)
+        d.update(self._timing_static)
+        d["since_s"] = round((now - self.t_stats_reset_ns) * 1e-9, 3)
+        return d
 
     def timing(self) -> dict:
         return _run(self._timing_gen())
 
-    def _stats_gen(self):
-        d = yield from self._timing_gen()
+    def stall_log(self) -> dict:
+        """The most recent stall episodes (at most STALL_LOG) since the last reset_stats, oldest first."""
+        n = self._stall_n
+        k = min(n, STALL_LOG)
+        eps = [[self._stall_a[j & (STALL_LOG - 1)], self._stall_b[j & (STALL_LOG - 1)]] for j in range(n - k, n)]
+        return {"clock": "CLOCK_MONOTONIC ns", "episodes": eps, "dropped": n - k}
+
+    def _send_stats(self) -> None:
+        d = self._timing_now()
         t0, m0, s0 = self._stats_last
         d.update({"interval_ticks": self.ticks - t0, "interval_missed": self.missed - m0,
                   "interval_stalls": self.stalls - s0, "state": self._ST_NAMES[self._st], "seq": self.seq,
                   "blocks_sent": self.blocks_sent, "tel_send_errors": self.tel_send_errors,
                   "commands": self.n_cmds, "command_errors": self.n_cmd_errors,
                   "uptime_s": round((time.perf_counter_ns() - self.t_start_ns) * 1e-9, 3)})
+        d.update(self._gains())
         self._stats_last = (self.ticks, self.missed, self.stalls)
         try:
             self.pub.send_multipart((proto.TOPIC_STATS, proto.encode_reply(d)), flags=zmq.NOBLOCK)
@@ -898,16 +1018,18 @@ class Daemon:
         except ValueError:
             env, body = frames[:1], frames[1:]
         reply = self.handle(body)
-        if isinstance(reply, dict):
+        if isinstance(reply, (dict, bytes)):
             self._send_reply(env, reply)
             self.cmd_h.add(time.perf_counter_ns() - t0)
-        else:  # a generator: stepped in the following ticks' spare time, replied when it returns
+        else:  # a generator: stepped in spare time (this tick's if it has room), replied when it returns
             self._cmd_job = (env, reply)
             self._cmd_wait = 0
+            self.cmd_h.add(time.perf_counter_ns() - t0)
 
-    def _send_reply(self, env: list, reply: dict) -> None:
+    def _send_reply(self, env: list, reply: dict | bytes) -> None:
+        raw = reply if isinstance(reply, bytes) else proto.encode_reply(reply)
         try:
-            self.cmd_sock.send_multipart(env + [proto.encode_reply(reply)], flags=zmq.NOBLOCK)
+            self.cmd_sock.send_multipart(env + [raw], flags=zmq.NOBLOCK)
         except zmq.ZMQError:
             self.n_reply_drops += 1
 
@@ -920,7 +1042,7 @@ class Daemon:
             self.cmd_h.add(time.perf_counter_ns() - t0)
             return
         except StopIteration as e:
-            reply = e.value
+            reply = e.value  # a dict, or the encoded reply (bytes)
         except Exception as e:  # noqa: BLE001
             self.n_cmd_errors += 1
             reply = proto.error_reply(f"internal error: {type(e).__name__}: {e}")
@@ -929,9 +1051,9 @@ class Daemon:
         self.cmd_h.add(time.perf_counter_ns() - t0)
 
     def handle(self, body: list):
-        """One request (list of body frames) -> reply dict, or a generator that returns the reply dict
-        (replies that cost more than one tick's spare time, e.g. status). Never raises; never changes
-        state on error."""
+        """One request (list of body frames) -> reply dict, or a generator stepped in spare time that returns
+        the reply (a dict, or already encoded bytes): status, whose steps are each budget-checked. Never
+        raises; never changes state on error."""
         self.n_cmds += 1
         cmd = None
         try:
@@ -963,44 +1085,91 @@ class Daemon:
             return "scan" if self._traj_kind == "scan" else "move"
         return "hold"
 
+    def _law(self) -> str:
+        m = self.ctrls["mrairc"]
+        return "mmst" if hasattr(m, "load_est_g") else m.p.law
+
     def _gains(self) -> dict:
         m = self.ctrls["mrairc"]
         c = self.ctrl
         d = {"kd": c.kd, "kt": c.kt, "gamma_d": m.p.gamma_d, "gamma_t": m.p.gamma_t, "adapting": m.adapting,
-             "law": "mmst" if hasattr(m, "load_est_g") else m.p.law}
+             "law": self._law()}
         if hasattr(m, "load_est_g"):
             d["load_est_g"] = m.load_est_g
         return d
 
-    def _cmd_status(self, p: dict):
-        timing = yield from self._timing_gen()
+    def _static_status(self) -> dict:
+        """The parts of status that do not change once the loop runs (built and packed once, on the first
+        status)."""
+        if self._status_static is None:
+            rts = self.rt_extra + ([] if self.rt_setup is None else self.rt_setup.steps)
+            self._status_static = dict(
+                version=proto.PROTOCOL_VERSION, pid=os.getpid(), driver=self.cfg.hal.driver,
+                rt=[s.as_dict() for s in rts], warnings=[s.warning for s in rts if s.warning],
+                endpoints={"command": self.command_endpoint, "telemetry": self.telemetry_endpoint},
+                rate_hz=self.cfg.loop.rate_hz, safe_u_v=self.safe_u, ramp_um_s=self.bounds.ramp_um_s,
+                y_fault_um=[self.y_lo, self.y_hi])
+            self._status_static_packed = proto.pack_map_items(self._status_static)
+        return self._status_static
+
+    def _status_reply(self, timing: dict, full: bool = False) -> dict:
+        """The changing part of the status map (``full``: with the fixed part, see _static_status)."""
         c = self.ctrl
         hal = self.hal
         sc = self.scan
-        d = proto.ok_reply(
-            "status", version=proto.PROTOCOL_VERSION, pid=os.getpid(), state=self._ST_NAMES[self._st],
-            mode=self._mode(), fault=self.fault, controller=c.name, y_um=self._y, y_d_um=self._ref, u_v=self._u,
-            saturated=c.saturated, load_g=getattr(hal, "load_g", None), driver=self.cfg.hal.driver,
+        ls = self.last_scan
+        d = proto.ok_reply("status")
+        static = self._static_status()
+        if full:
+            d.update(static)
+        d.update(
+            state=self._ST_NAMES[self._st], mode=self._mode(), fault=self.fault, controller=c.name, y_um=self._y,
+            y_d_um=self._ref, u_v=self._u, saturated=c.saturated, load_g=getattr(hal, "load_g", None),
             seq=self.seq, scan=None if sc is None else {k: sc[k] for k in ("scan_id", "state", "params")},
-            last_scan=None if self.last_scan is None else {
-                k: self.last_scan.get(k) for k in ("scan_id", "state", "metrics", "controller_end", "load_g")},
+            last_scan=None if ls is None else {
+                k: ls.get(k) for k in ("scan_id", "state", "metrics", "controller_end", "load_g")},
             hal=hal.info(), timing=timing,
-            rt=[s.as_dict() for s in self.rt_extra] + ([] if self.rt_setup is None else
-                                                        [s.as_dict() for s in self.rt_setup.steps]),
-            warnings=[s.warning for s in self.rt_extra if s.warning] + (
-                [] if self.rt_setup is None else self.rt_setup.warnings),
             telemetry={"blocks_sent": self.blocks_sent, "events_sent": self.events_sent,
                        "stats_sent": self.stats_sent, "send_errors": self.tel_send_errors,
                        "block": self.block},
             commands={"handled": self.n_cmds, "errors": self.n_cmd_errors, "reply_drops": self.n_reply_drops},
-            endpoints={"command": self.command_endpoint, "telemetry": self.telemetry_endpoint},
-            rate_hz=self.cfg.loop.rate_hz, safe_u_v=self.safe_u, ramp_um_s=self.bounds.ramp_um_s,
-            y_fault_um=[self.y_lo, self.y_hi], metrics_worker=self.worker.alive, gc_young_runs=self.gc_young_runs)
+            metrics_worker=self.worker.alive, gc_young_runs=self.gc_young_runs)
         d.update(self._gains())
+        return d
+
+    def _cmd_status(self, p: dict):
+        """Answered at once (timing percentiles from the spare-time cache, ~10 us); ``fresh`` recomputes the
+        percentiles first and ``histograms`` adds the raw bins, both over a few ticks (a generator)."""
+        if not (p.get("fresh") or p.get("histograms")):
+            return self._status_quick(bool(p.get("stall_log")))
+        return self._status_gen(p)
+
+    def _status_quick(self, stall_log: bool):
+        """Two steps (each ~10-40 us, budget-checked; usually both in the tick the request arrived in):
+        the map from the live fields and the cached percentiles, then its encoding (fixed part pre-packed).
+        A cache entry that cannot stand for its histogram (computed while it was empty, or refreshing starved
+        for 4 refresh periods) is recomputed first, one per step."""
+        now = time.perf_counter_ns()
+        for name, h in self._hists:
+            if (self._pct[name][0] is None and h.count) or now - self._pct_ns[name] > 4 * PCT_REFRESH_NS:
+                self._pct_refresh(name, h)
+                yield
+        d = self._status_reply(self._timing_now())
+        if stall_log:
+            d["stall_log"] = self.stall_log()
+        yield
+        return proto.join_map_items(*self._status_static_packed, d)
+
+    def _status_gen(self, p: dict):
+        timing = yield from self._timing_gen()
+        d = self._status_reply(timing, full=True)
+        if p.get("stall_log"):
+            d["stall_log"] = self.stall_log()
         if p.get("histograms"):
             yield
-            d["histograms"] = {"late_ns": self.late.sparse(), "compute_ns": self.compute.sparse(),
-                               "bin_ns": self.late.bin_ns}
+            d["histograms"] = {"late_ns": self.late.sparse(), "bin_ns": self.late.bin_ns}
+            yield
+            d["histograms"]["compute_ns"] = self.compute.sparse()
         return d
 
     def _cmd_set_controller(self, p: dict) -> dict:

@@ -102,6 +102,38 @@ def encode_reply(reply: dict) -> bytes:
     return msgpack.packb(reply, use_bin_type=True, default=_default)
 
 
+def pack_map_items(d: dict) -> tuple[bytes, int]:
+    """A map's key/value pairs packed without the map header, and their count: a fixed part of a reply packed
+    once, to be joined to the changing part by ``join_map_items`` (the keys must not repeat)."""
+    raw = encode_reply(d)
+    return raw[_map_header_len(raw):], len(d)
+
+
+def join_map_items(items: bytes, n_items: int, d: dict) -> bytes:
+    """One msgpack map: the pre-packed pairs of ``pack_map_items`` followed by the pairs of ``d``."""
+    raw = encode_reply(d)
+    hl = _map_header_len(raw)
+    n = n_items + len(d)
+    if n < 16:
+        hdr = bytes((0x80 | n,))
+    elif n < 0x10000:
+        hdr = b"\xde" + n.to_bytes(2, "big")
+    else:
+        hdr = b"\xdf" + n.to_bytes(4, "big")
+    return hdr + items + raw[hl:]
+
+
+def _map_header_len(raw: bytes) -> int:
+    b0 = raw[0]
+    if b0 & 0xF0 == 0x80:
+        return 1
+    if b0 == 0xDE:
+        return 3
+    if b0 == 0xDF:
+        return 5
+    raise ValueError("not a msgpack map")
+
+
 def _default(o):
     # numpy scalars, tuples of odd types etc. in status: degrade to float/str rather than fail the reply
     try:
@@ -132,7 +164,7 @@ class P:
 
 
 SPEC: dict[str, dict[str, P]] = {
-    "status": {"histograms": P("bool")},
+    "status": {"histograms": P("bool"), "fresh": P("bool"), "stall_log": P("bool")},
     "set_controller": {"controller": P("choice", True, choices=("irc", "mrairc"))},
     "set_gains": {"kd": P("number", lo=0.0, lo_open=True), "kt": P("number", lo=0.0, lo_open=True),
                   "gamma_d": P("number", lo=-MAX_GAMMA_ABS, hi=MAX_GAMMA_ABS),

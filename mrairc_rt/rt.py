@@ -233,6 +233,64 @@ def setup_realtime(cpu: int | None, priority: int, lock: bool = True, dma_latenc
     return out
 
 
+def thread_ids() -> set[int]:
+    """Kernel thread ids of this process (Linux: /proc/self/task); empty where unavailable."""
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except (OSError, ValueError):
+        return set()
+
+
+def fifo_threads(tids, priority: int, what: str = "helper threads") -> RtStep:
+    """SCHED_FIFO at ``priority`` for the given threads of this process (e.g. ZeroMQ's I/O thread, so that a
+    busy helper CPU does not delay command replies and telemetry). Best effort, like the other steps."""
+    name = "io_thread_fifo"
+    tids = sorted(tids)
+    if priority <= 0:
+        return RtStep(name, False, "disabled (loop priority 0)")
+    if not tids:
+        return RtStep(name, False, f"no {what} found")
+    done, errs = [], []
+    for t in tids:
+        try:
+            os.sched_setscheduler(t, os.SCHED_FIFO, os.sched_param(priority))
+            done.append(t)
+        except (AttributeError, OSError) as e:
+            errs.append(f"{t}: {e}")
+    if errs:
+        return RtStep(name, bool(done), "; ".join(errs),
+                      f"could not give the {what} SCHED_FIFO {priority} ({errs[0]}); command replies and "
+                      f"telemetry then wait for the helper CPU like any other process")
+    return RtStep(name, True, f"{what} {done} at SCHED_FIFO {priority}")
+
+
+SYS_SCHED_SETATTR = {"x86_64": 314, "aarch64": 274}
+
+
+def fair_slice(slice_us: float, tids=None) -> RtStep:
+    """SCHED_OTHER with a short EEVDF slice (``sched_setattr(sched_runtime)``, Linux >= 6.12) for the given
+    threads (default: all of this process): a thread with a short slice preempts the running one when it
+    wakes instead of waiting for its slice or the next tick (up to 1/CONFIG_HZ, 4 ms at 250 Hz) on a busy CPU.
+    Not real time; needs no privilege. Best effort."""
+    name = "fair_slice"
+    nr = SYS_SCHED_SETATTR.get(os.uname().machine)
+    if nr is None:
+        return RtStep(name, False, f"sched_setattr number unknown on {os.uname().machine}")
+    ns = int(slice_us * 1000)
+    attr = struct.pack("IIQiIQQQII", 56, 0, 0, 0, 0, ns, 0, 0, 0, 0)  # struct sched_attr (VER1), SCHED_OTHER
+    libc = _libc()
+    done, errs = [], []
+    for t in sorted(thread_ids() if tids is None else tids):
+        buf = ctypes.create_string_buffer(attr)
+        if libc.syscall(nr, t, buf, 0) == 0:
+            done.append(t)
+        else:
+            errs.append(f"{t}: {os.strerror(ctypes.get_errno())}")
+    ok = bool(done) and not errs
+    return RtStep(name, ok, f"{len(done)} threads at a {slice_us:g} us slice" + (f"; {errs}" if errs else ""),
+                  None if ok else f"could not set a {slice_us:g} us slice: {errs[:1]}")
+
+
 def drop_realtime() -> None:
     """Back to SCHED_OTHER (used by the shutdown path before slow teardown work)."""
     try:
@@ -366,4 +424,9 @@ class Histogram:
 
     def sparse(self) -> dict[int, int]:
         """Non-zero bins as {lower edge in ns: count} (overflow bin under its lower edge)."""
-        return {self.edge_ns(i): c for i, c in enumerate(self.bins) if c}
+        import numpy as np  # noqa: PLC0415
+
+        b = np.frombuffer(self.bins, dtype=np.int64)
+        nz = np.flatnonzero(b).tolist()
+        cs = b[nz].tolist()
+        return {self.edge_ns(i): c for i, c in zip(nz, cs)}

@@ -130,6 +130,65 @@ def test_live_set_load_mid_scan_moves_the_adaptive_gains(daemon):
     c.set_load(0.0)
 
 
+def test_status_stats_and_telemetry_show_the_mmst_law_and_its_load_estimate(daemon):
+    c, sub = daemon.client(), daemon.subscriber()
+    c.set_controller("mrairc")
+    c.adapt("run")
+    c.set_load(1000.0)
+    rec = run_scan(c, sub, **SCAN)
+    assert rec.finished
+    st = c.status()
+    assert st["law"] == "mmst" and st["controller"] == "mrairc" and st["adapting"] is True
+    assert st["load_g"] == 1000.0 and 500.0 <= st["load_est_g"] <= 1500.0, st["load_est_g"]
+    t_end, stats, block = time.monotonic() + 10, None, None
+    while time.monotonic() < t_end and (stats is None or block is None):
+        r = sub.recv(0.5)
+        if r is not None and r[0] == "stats":
+            stats = r[1]
+        elif r is not None and r[0] == "tel":
+            block = r[1]
+    assert stats is not None and stats["law"] == "mmst" and 500.0 <= stats["load_est_g"] <= 1500.0
+    assert {"kd", "kt", "adapting", "ticks", "late_p99_us", "percentiles_age_ms"} <= set(stats)
+    assert block is not None and block["law"] == "mmst" and 500.0 <= block["load_est_g"] <= 1500.0
+    c.set_load(0.0)
+
+
+def test_status_options_and_requests_in_flight_together(daemon):
+    import zmq
+
+    c = daemon.client()
+    st = c.status()
+    t = st["timing"]
+    assert t["percentiles_age_ms"] >= 0 and t["late_p50_us"] is not None and "stall_log" not in st
+    fresh = c.request("status", fresh=True, stall_log=True)
+    assert fresh["timing"]["ticks"] >= t["ticks"] and set(fresh) == set(st) | {"stall_log"}
+    log = fresh["stall_log"]
+    assert log["clock"] == "CLOCK_MONOTONIC ns" and log["dropped"] >= 0
+    assert all(len(e) == 2 and e[0] <= e[1] <= time.perf_counter_ns() for e in log["episodes"])
+    assert len(log["episodes"]) == min(256, fresh["timing"]["stalls"])
+    h = c.status(histograms=True)
+    assert sum(h["histograms"]["late_ns"].values()) >= h["timing"]["ticks"] > 0  # bins read a few ticks later
+    # several requests at once (DEALER: no lock-step): every one is answered, in order
+    ctx = zmq.Context()
+    s = ctx.socket(zmq.DEALER)
+    s.setsockopt(zmq.LINGER, 0)
+    s.connect(daemon.command_endpoint)
+    try:
+        for i in range(20):
+            s.send_multipart([b"", proto.encode_request("status" if i % 2 else "set_load", **(
+                {} if i % 2 else {"load_g": float(i)}))])
+        replies = []
+        while len(replies) < 20 and s.poll(5000):
+            replies.append(proto.decode_message(s.recv_multipart()[-1]))
+        assert len(replies) == 20 and all(r["ok"] for r in replies)
+        assert [r["cmd"] for r in replies] == ["set_load", "status"] * 10
+        assert replies[-1]["load_g"] == 18.0
+    finally:
+        s.close(0)
+        ctx.term()
+    c.set_load(0.0)
+
+
 # ---- bad input ----------------------------------------------------------------------------------------------
 def test_bad_input_gets_clear_errors_and_changes_nothing(daemon):
     c = daemon.client()
@@ -201,6 +260,7 @@ def test_non_sil_driver_refuses_set_load(make_daemon):
     c = d.client()
     st = c.wait_ready()
     assert st["driver"] == "dspace"
+    c.set_controller("irc")  # fixed gains (the MMST law keeps moving kd, kt with its load estimate)
     before = snapshot(c)
     r = c.call_raw(proto.encode_request("set_load", load_g=100.0))
     assert r["ok"] is False and "SIL" in r["error"]

@@ -217,6 +217,140 @@ def test_histogram_summary_and_reset():
     assert h.count == 0 and h.max_ns == 0 and sum(h.bins) == 0
 
 
+def test_histogram_sparse_matches_the_bins_fine_coarse_and_overflow():
+    h = Histogram(max_us=10000, fine_max_us=1000, coarse_bin_us=10)
+    for ns in (0, 999, 1000, 1000, 999_999, 1_000_000, 1_009_999, 5_555_555, 10_000_000, 50_000_000):
+        h.add(ns)
+    ref = {}
+    for i, c in enumerate(h.bins):
+        if c:
+            ref[h.edge_ns(i)] = ref.get(h.edge_ns(i), 0) + c
+    assert h.sparse() == ref
+    assert ref[0] == 2 and ref[1000] == 2 and ref[1_000_000] == 2 and ref[h.edge_ns(h.nbins)] == 2
+    assert all(type(k) is int and type(v) is int for k, v in h.sparse().items())  # msgpack-able
+
+
+def test_join_map_items_is_one_map():
+    fixed, n = proto.pack_map_items({"a": 1, "rt": [{"name": "x" * 40}] * 3})
+    for k in (0, 5, 20, 70000):  # fixmap, map16 and map32 headers
+        d = {f"k{i}": i for i in range(k)}
+        out = proto.decode_message(proto.join_map_items(fixed, n, d))
+        assert out == {"a": 1, "rt": [{"name": "x" * 40}] * 3, **d}
+
+
+def test_status_options_are_bools():
+    assert validate("status", {"fresh": True, "stall_log": False, "histograms": True}) == {
+        "fresh": True, "stall_log": False, "histograms": True}
+    for name in ("fresh", "stall_log"):
+        with pytest.raises(ProtocolError, match="must be true or false"):
+            validate("status", {name: 1})
+
+
+# ---- the daemon's status path (no loop, no sockets) -------------------------------------------------------
+@pytest.fixture(scope="module")
+def idle_daemon():
+    from mrairc_rt.config import load_config
+    from mrairc_rt.daemon import Daemon
+
+    d = Daemon(load_config(), "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
+
+    class _Worker:
+        alive = False
+
+    d.worker = _Worker()
+    return d
+
+
+def _status(d, **p) -> dict:
+    """A status reply as the daemon sends it: stepped to the end, decoded."""
+    from mrairc_rt.daemon import _run
+
+    g = d._cmd_status(p)
+    r = _run(g)
+    return proto.decode_message(r if isinstance(r, bytes) else proto.encode_reply(r))
+
+
+def _steps(g) -> tuple[int, object]:
+    n = 0
+    while True:
+        try:
+            next(g)
+        except StopIteration as e:
+            return n, e.value
+        n += 1
+
+
+def test_status_answers_at_once_from_the_percentile_cache(idle_daemon):
+    from mrairc_rt.daemon import _run
+
+    d = idle_daemon
+    d._cmd_reset_stats({})
+    for v in range(1000, 101_000, 1000):  # 1..100 us
+        d.late.add(v)
+        d.compute.add(2 * v)
+    # the cache was computed on empty histograms: those two are recomputed first, one step each, then the map
+    # (one step) and its encoding
+    n, raw = _steps(d._cmd_status({}))
+    assert n == 3 and isinstance(raw, bytes)
+    st = proto.decode_message(raw)
+    assert st["ok"] and st["cmd"] == "status"
+    assert st["law"] == "mmst" and "load_est_g" in st and st["controller"] == "mrairc"
+    exact = d.late.summary_us()
+    assert st["timing"]["late_p50_us"] == exact["p50"] and st["timing"]["late_max_us"] == 100.0
+    # now the cache stands: two steps, and new samples show in counts/max at once, in percentiles after a refresh
+    d.late.add(500_000)
+    n, raw = _steps(d._cmd_status({}))
+    t = proto.decode_message(raw)["timing"]
+    assert n == 1 and t["late_max_us"] == 500.0 and t["late_p50_us"] == exact["p50"]
+    for _ in range(len(d._hists)):  # what the loop does in spare time, one histogram per step
+        d._refresh_pct_step()
+    t = _status(d)["timing"]
+    exact = d.late.summary_us()
+    assert t["late_p50_us"] == exact["p50"] and t["late_p99_us"] == exact["p99"]
+    assert t["compute_p99_us"] == d.compute.summary_us()["p99"]
+    assert t["percentiles_age_ms"] >= 0
+    full = _status(d, fresh=True)
+    assert set(full) == set(st)  # the quick reply has every field of the full one
+    # fresh / histograms: recomputed over a few ticks (a generator), same figures
+    g = d._cmd_status({"fresh": True, "histograms": True})
+    assert not isinstance(g, dict)
+    st2 = _run(g)
+    assert st2["timing"]["late_p50_us"] == exact["p50"]
+    assert st2["histograms"]["late_ns"] == d.late.sparse()
+    assert st2["law"] == "mmst" and st2["rt"] == st["rt"]
+    proto.decode_message(proto.encode_reply(st2))  # encodable
+    d._cmd_reset_stats({})
+    assert _status(d)["timing"]["late_p50_us"] is None
+
+
+def test_stall_log_is_a_ring_of_the_latest_episodes(idle_daemon):
+    from mrairc_rt.daemon import STALL_LOG
+
+    d = idle_daemon
+    d._cmd_reset_stats({})
+    assert _status(d, stall_log=True)["stall_log"]["episodes"] == []
+    for k in range(STALL_LOG + 3):  # as the loop writes them
+        j = d._stall_n & (STALL_LOG - 1)
+        d._stall_a[j], d._stall_b[j] = 10 * k, 10 * k + 5
+        d._stall_n += 1
+    log = _status(d, stall_log=True)["stall_log"]
+    assert log["dropped"] == 3 and len(log["episodes"]) == STALL_LOG
+    assert log["episodes"][0] == [30, 35] and log["episodes"][-1] == [10 * (STALL_LOG + 2), 10 * (STALL_LOG + 2) + 5]
+    d._cmd_reset_stats({})
+
+
+def test_bench_rtt_stats_separates_requests_overlapping_stalls():
+    from mrairc_rt.bench_loop import rtt_stats
+
+    ms = 1_000_000
+    stamps = [(i * 10 * ms, i * 10 * ms + ms // 2) for i in range(100)]  # 0.5 ms each
+    stamps[50] = (500 * ms, 508 * ms)  # caught in a 6 ms freeze
+    r = rtt_stats(stamps, [[501 * ms, 507 * ms]])
+    assert r["commands_overlapping_stalls"] == 1 and r["stall_episodes"] == 1
+    assert r["cmd_rtt_max_ms"] == pytest.approx(8.0) and r["cmd_rtt_max_ms_no_stall"] == pytest.approx(0.5)
+    assert r["cmd_rtt_p50_ms"] == pytest.approx(0.5)
+
+
 # ---- trajectories ---------------------------------------------------------------------------------------------
 def test_trajectory_chunks_equal_references_raster():
     from mrairc_rt.daemon import plan_scan, trajectory_chunks
