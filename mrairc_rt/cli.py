@@ -100,7 +100,11 @@ def cmd_presets(args) -> int:
 
 # ---- simulate ---------------------------------------------------------------------------------------------------
 def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--controller", choices=("irc", "mrairc", "mrairc-paper"), default="mrairc")
+    from mrairc_rt.sim import CONTROLLERS  # noqa: PLC0415
+
+    p.add_argument("--controller", choices=CONTROLLERS, default="mrairc",
+                   help="mrairc = the configured adaptive law (default MMST); mrairc-mit = the MIT-rule law with "
+                        "normalisation and projection; mrairc-paper = Eqs. 15-16 as printed")
     p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0)
     p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0)
     p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0, help="peak-to-peak")
