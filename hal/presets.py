@@ -52,6 +52,7 @@ class LoadRule:
 
 
 def check_load_g(load_g: float) -> float:
-    if not (isinstance(load_g, (int, float)) and math.isfinite(load_g) and 0.0 <= load_g <= MAX_LOAD_G):
+    if isinstance(load_g, bool) or not (isinstance(load_g, (int, float)) and math.isfinite(load_g)
+                                        and 0.0 <= load_g <= MAX_LOAD_G):
         raise ValueError(f"load_g must be a number in [0, {MAX_LOAD_G:g}] g, got {load_g!r}")
     return float(load_g)

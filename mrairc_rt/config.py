@@ -92,6 +92,11 @@ class LoadRuleConfig(Strict):
     def _order(self) -> "LoadRuleConfig":
         if not self.f1_hz < self.f0_hz:
             raise ValueError("f1_hz must be below f0_hz (a load lowers the resonance)")
+        dc_db = 20 * math.log10(self.dc_gain)
+        for name in ("peak0_db", "peak1_db"):
+            if not getattr(self, name) > dc_db:
+                raise ValueError(f"{name}={getattr(self, name)} dB must lie above the DC gain ({dc_db:.2f} dB): a "
+                                 "second-order model with a lower peak does not exist")
         return self
 
     def rule(self) -> LoadRule:

@@ -193,3 +193,22 @@ def test_intermediate_presets_between_end_points():
     for m in (200, 400, 800, 1000):
         mod = st.model_for(m)
         assert mod.num[0] / mod.den[-1] == pytest.approx(1.198e6 / 1.673e6, rel=1e-6)
+
+
+def test_load_rule_peak_below_dc_gain_is_rejected_at_load_time(tmp_path):
+    import yaml as _yaml
+    from pydantic import ValidationError
+
+    from mrairc_rt.config import load_config as _load
+
+    p = tmp_path / "c.yaml"
+    p.write_text(_yaml.safe_dump({"stage": {"rule": {"peak1_db": -5.0}}}))
+    with pytest.raises(ValidationError, match="peak1_db"):
+        _load(p)
+
+
+def test_a_boolean_is_not_a_load():
+    from hal.presets import check_load_g
+
+    with pytest.raises(ValueError, match="load_g"):
+        check_load_g(True)
