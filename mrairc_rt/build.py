@@ -68,8 +68,6 @@ def build_bank(cfg: Config) -> LoadBank:
         pr.append((lam, beta))
         k = np.arange(1, n_resp + 1)
         steps.append(np.real(beta * (1 - lam**k) / (1 - lam)))
-    # model-space coordinates: cumulative RMS distance between neighbouring models' step responses
-    coords = np.concatenate([[0.0], np.cumsum([np.sqrt(np.mean((b - a) ** 2)) for a, b in zip(steps, steps[1:])])])
     pre = None
     if m.prefilter_hz is not None:
         if not m.prefilter_hz[1] < 0.5 / cfg.ts_s:
@@ -79,6 +77,13 @@ def build_bank(cfg: Config) -> LoadBank:
 
         b, a = signal.butter(2, list(m.prefilter_hz), btype="bandpass", fs=1.0 / cfg.ts_s)
         pre = Tf(tuple(float(x) for x in b), tuple(float(x) for x in a))
+    # model-space coordinates: cumulative RMS distance between neighbouring models' step responses, seen through
+    # the same band-pass as the bank's comparison (J is computed after it, so its geometry is that of these)
+    if pre is not None:
+        from scipy import signal  # noqa: PLC0415 (configure time)
+
+        steps = [signal.lfilter(pre.b, pre.a, r) for r in steps]
+    coords = np.concatenate([[0.0], np.cumsum([np.sqrt(np.mean((b - a) ** 2)) for a, b in zip(steps, steps[1:])])])
     return LoadBank(m.bank_loads_g, tuple(pr), cfg.ts_s, m.tau_s, m.spread_floor_um2, m.hysteresis, pre, m.rel_spread,
                     tuple(float(c) for c in coords))
 

@@ -221,7 +221,9 @@ class ScheduleConfig(Strict):
 class MmstConfig(Strict):
     """Multiple models, switching and tuning (law: mmst): see controllers.Mmst and docs/method.md."""
 
-    bank_loads_g: tuple[float, ...] = tuple(float(x) for x in range(0, 1501, 150))
+    # dense where the dynamics change fastest with load (light loads), sparse where they hardly change
+    bank_loads_g: tuple[float, ...] = (0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 700.0,
+                                       800.0, 950.0, 1100.0, 1300.0, 1500.0)
     # tau_s, gain_slew_s, hysteresis: chosen by `mrairc-rt tune` (seed 0, 55 scenarios; configs/tuned.yaml)
     tau_s: float = Field(0.1, gt=0, le=10)
     decide_every: int = Field(50, ge=1, le=100000)

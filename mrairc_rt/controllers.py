@@ -386,13 +386,19 @@ class LoadBank:
             i = ic
             jmin = J[ic]
         if 0 < i < self.n - 1:
+            # V-shaped refinement in sqrt(J): the prediction error's RMS grows ~linearly with the distance between
+            # models (in model-space coordinates), so a V with equal slopes, fitted on the steeper side, is exact
+            # at a matching model (e_b = 0) and unbiased between models; a parabola through J is pulled off a
+            # matching model by asymmetric neighbours
             x = self.coords
             xa, xb, xc = x[i - 1], x[i], x[i + 1]
-            ja, jb, jc = J[i - 1], jmin, J[i + 1]
-            num = (xb - xa) ** 2 * (jb - jc) - (xb - xc) ** 2 * (jb - ja)
-            den = (xb - xa) * (jb - jc) - (xb - xc) * (jb - ja)
-            xs = xb - 0.5 * num / den if den != 0 else xb
-            xs = min(max(xs, 0.5 * (xa + xb)), 0.5 * (xb + xc))  # stay within half a cell of the best model
+            ea, eb, ec = math.sqrt(J[i - 1]), math.sqrt(jmin), math.sqrt(J[i + 1])
+            if ea >= ec:
+                k = (ea - eb) / (xb - xa)
+                xs = min(xb + (eb / k if k > 0 else 0.0), 0.5 * (xb + xc))
+            else:
+                k = (ec - eb) / (xc - xb)
+                xs = max(xb - (eb / k if k > 0 else 0.0), 0.5 * (xa + xb))
             j = i - 1 if xs < xb else i
             w = (xs - x[j]) / (x[j + 1] - x[j])
             return loads[j] + w * (loads[j + 1] - loads[j])

@@ -24,10 +24,7 @@ ENVELOPE = [
     dict(load_g=1000.0, amplitude_um=0.2), dict(load_g=1000.0, amplitude_um=10.0, offset_um=30.0),
     dict(load_g=200.0, offset_um=6.0), dict(load_g=200.0, offset_um=60.0),
     dict(load_g=1000.0, noise_nm=3.0, quantize=True, seed=1),
-    pytest.param(dict(load_g=300.0, noise_nm=3.0, quantize=True, seed=2, freq_hz=20.0), marks=pytest.mark.xfail(
-        strict=True, reason="known shortfall: 300 g / 20 Hz with 3 nm noise and quantisation, MMST RMS 0.0347 vs "
-                            "IRC 0.0311 um (1.11x): the noisy load estimate at 20 Hz lands off the narrow RMS "
-                            "valley of the light loads (docs/method.md)")),
+    dict(load_g=300.0, noise_nm=3.0, quantize=True, seed=2, freq_hz=20.0),
     dict(load_g=1000.0, second_mode_hz=1200.0), dict(load_g=0.0, second_mode_hz=1200.0, noise_nm=3.0),
     dict(load_g=0.0, load_steps=((0.6, 1000.0), (1.1, 0.0)), scan_s=1.5),
 ]
