@@ -1,20 +1,25 @@
 # Written by `mrairc-rt tune` (seed 0, 55 scenarios: the paper's grid + 40 random envelope scenarios).
-# Worst RMS ratio to the oracle 1.914 (paper grid 1.536), stable in every scenario: True.
+# Worst RMS ratio to the oracle 1.825 (paper grid 1.166), stable in every scenario: True.
 controller:
   adaptation:
     law: mmst
   mmst:
     bank_loads_g:
     - 0.0
+    - 50.0
+    - 100.0
     - 150.0
+    - 200.0
+    - 250.0
     - 300.0
-    - 450.0
+    - 400.0
+    - 500.0
     - 600.0
-    - 750.0
-    - 900.0
-    - 1050.0
-    - 1200.0
-    - 1350.0
+    - 700.0
+    - 800.0
+    - 950.0
+    - 1100.0
+    - 1300.0
     - 1500.0
     tau_s: 0.1
     decide_every: 50
