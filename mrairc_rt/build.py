@@ -52,8 +52,7 @@ def build(cfg: Config) -> Built:
                  kt_kd_max=math.inf if lc.kt_kd_max is None else lc.kt_kd_max, safe=build_safe_set(cfg, des))
     a = c.adaptation
     params = MraircParams(law="normalized" if a.law == "mmst" else a.law, gamma_d=a.gamma_d, gamma_t=a.gamma_t,
-                          rho_d=a.rho_d, rho_t=a.rho_t, freeze_when_saturated=a.freeze_when_saturated,
-                          kd_error=a.kd_error)
+                          rho_d=a.rho_d, rho_t=a.rho_t, freeze_when_saturated=a.freeze_when_saturated)
     return Built(des, dd, lim, params, a.law == "mmst")
 
 

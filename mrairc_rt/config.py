@@ -190,7 +190,6 @@ class AdaptationConfig(Strict):
     rho_d: float = Field(4.6e-5, gt=0)
     rho_t: float = Field(5.6e-4, gt=0)
     freeze_when_saturated: bool = True
-    kd_error: Literal["eps1", "eps2"] = "eps1"
 
 
 class ScheduleConfig(Strict):

@@ -224,11 +224,8 @@ class MraircParams:
     rho_d: float = 4.6e-5  # normalisation scale of s_d; inf = no normalisation
     rho_t: float = 5.6e-4  # normalisation scale of s_t; inf = no normalisation
     freeze_when_saturated: bool = True
-    kd_error: str = "eps1"  # "eps1": kd follows M_damp (the paper); "eps2": kd follows M_track too
 
     def __post_init__(self) -> None:
-        if self.kd_error not in ("eps1", "eps2"):
-            raise ValueError(f"kd_error must be 'eps1' or 'eps2', got {self.kd_error!r}")
         if self.law not in ("paper", "normalized"):
             raise ValueError(f"law must be 'paper' or 'normalized', got {self.law!r}")
         for name in ("gamma_d", "gamma_t"):
@@ -243,15 +240,13 @@ class Mrairc(Irc):
     """MRAIRC (Fig. 5): the IRC law with kd, kt adapted by the MIT rule."""
 
     name = "mrairc"
-    __slots__ = ("p", "_fd", "_ft", "_fs", "s_d", "s_t", "adapting", "_exact", "_inv_rd2", "_inv_rt2", "_e2d")
+    __slots__ = ("p", "_fd", "_ft", "s_d", "s_t", "adapting", "_exact", "_inv_rd2", "_inv_rt2")
 
     def __init__(self, dd: DiscreteDesign, params: MraircParams = MraircParams(), limits: Limits = Limits(),
                  kd: float | None = None, kt: float | None = None) -> None:
         self.p = params
         self._fd = Iir(dd.f_damp)
         self._ft = Iir(dd.f_track0)
-        self._fs = Iir(dd.m_track)  # for the eps2 sensitivity of kd: (1 - M_track)[F_d[v]]
-        self._e2d = params.kd_error == "eps2"
         self._exact = params.law == "normalized"
         self._inv_rd2 = 0.0 if math.isinf(params.rho_d) else 1.0 / params.rho_d**2
         self._inv_rt2 = 0.0 if math.isinf(params.rho_t) else 1.0 / params.rho_t**2
@@ -264,20 +259,18 @@ class Mrairc(Irc):
         super().reset(y_um, u_v, y_d_um)
         self._fd.reset_steady(self.v if self._exact else self.e1)
         self._ft.reset_steady(self.e2)
-        self._fs.reset_steady(self._fd.y)
-        self.s_d = self._fd.y - (self._fs.y if self._e2d else 0.0)
+        self.s_d = self._fd.y
         self.s_t = self.kd * self._ft.y
 
     def take_over(self, other: Irc) -> None:
         super().take_over(other)
         if isinstance(other, Mrairc) and other._exact == self._exact and other._fd.a == self._fd.a:
-            for mine, theirs in ((self._fd, other._fd), (self._ft, other._ft), (self._fs, other._fs)):
+            for mine, theirs in ((self._fd, other._fd), (self._ft, other._ft)):
                 mine.s[:] = theirs.s
                 mine.y = theirs.y
         else:
             self._fd.reset_steady(self.v if self._exact else self.e1)
             self._ft.reset_steady(self.e2)
-            self._fs.reset_steady(self._fd.y)
         self.kd, self.kt = other.kd, other.kt
 
     def reset_gains(self) -> None:
@@ -287,11 +280,6 @@ class Mrairc(Irc):
     def update(self, y_um: float, y_d_um: float) -> float:
         u = Irc.update(self, y_um, y_d_um)
         s_d = self._fd.step(self.v if self._exact else self.e1)
-        if self._e2d:
-            s_d -= self._fs.step(s_d)
-            eps_d = self.eps2
-        else:
-            eps_d = self.eps1
         s_t0 = self._ft.step(self.e2)
         kd = self.kd
         s_t = kd * s_t0
@@ -300,7 +288,7 @@ class Mrairc(Irc):
         if self.adapting and not (self.saturated and self.p.freeze_when_saturated):
             p = self.p
             ts = self.ts_s
-            kd += ts * p.gamma_d * eps_d * s_d / (1.0 + s_d * s_d * self._inv_rd2)
+            kd += ts * p.gamma_d * self.eps1 * s_d / (1.0 + s_d * s_d * self._inv_rd2)
             kt = self.kt + ts * p.gamma_t * self.eps2 * s_t / (1.0 + s_t * s_t * self._inv_rt2)
             kd, kt = self._project(kd, kt)
             if kd == kd and kt == kt:  # NaN guard: never let a NaN into the gains

@@ -157,7 +157,7 @@ def make_controller(cfg: Config, built, sc: Scenario) -> Irc:
     lim = built.limits
     mmst = None
     if sc.controller == "mrairc-paper":
-        p = _dc.replace(p, law="paper", rho_d=math.inf, rho_t=math.inf, kd_error="eps1")
+        p = _dc.replace(p, law="paper", rho_d=math.inf, rho_t=math.inf)
         lim = _dc.replace(lim, **_WIDE)
         mmst = False
     elif sc.controller == "mrairc-mit":
