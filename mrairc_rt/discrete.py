@@ -94,7 +94,7 @@ def damping_loop_z(p: Tf, d: float, kd: float, ts_s: float) -> Tf:
     """y/y_track of the implemented loop: Ts kd Np / (A_c Dp - Ts kd Np), A_c = 1 - (1 + Ts kd d) z^-1."""
     np_, dp = np.array(p.b), np.array(p.a)
     ac = np.array([1.0, -(1.0 + ts_s * kd * d)])
-    den = np.polysub(_lowfirst_mul(ac, dp), np.concatenate([ts_s * kd * np_, [0.0]]))
+    den = np.polysub(np.convolve(ac, dp), np.concatenate([ts_s * kd * np_, [0.0]]))
     num = np.concatenate([ts_s * kd * np_, [0.0]])
     return _trim(_tf(num, den))
 
@@ -102,14 +102,10 @@ def damping_loop_z(p: Tf, d: float, kd: float, ts_s: float) -> Tf:
 def tracking_loop_z(md: Tf, kt: float, ts_s: float) -> Tf:
     """y/y_d: Ts kt Nd / ((1 - z^-1) Dd + Ts kt Nd) (backward-Euler tracking integrator)."""
     nd, dd = np.array(md.b), np.array(md.a)
-    den = _lowfirst_mul(np.array([1.0, -1.0]), dd)
+    den = np.convolve([1.0, -1.0], dd)
     num = np.concatenate([ts_s * kt * nd, [0.0]])
     den = den + num
     return _trim(_tf(num, den))
-
-
-def _lowfirst_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.convolve(a, b)
 
 
 def _trim(t: Tf) -> Tf:

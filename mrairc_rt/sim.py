@@ -5,14 +5,17 @@ the clock. Offline driver code; what it calls per sample is the RT path.
 
 from __future__ import annotations
 
+import dataclasses as _dc
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hal.sil import SilStage
-from mrairc_rt.controllers import Irc, Mrairc
+from mrairc_rt.config import Config
+from mrairc_rt.controllers import Irc
 from mrairc_rt.metrics import TrackingMetrics, scan_metrics
+from mrairc_rt.references import raster
 
 
 @dataclass
@@ -99,19 +102,11 @@ def summarize(log: RunLog, freq_hz: float, periods_metric: float = 2.0,
     return out
 
 
-__all__ = ["RunLog", "run", "summarize", "Mrairc", "Irc"]
-
-
 # ---- scenarios: a config + what to run ---------------------------------------------------------------------
-import dataclasses as _dc  # noqa: E402
-
-from mrairc_rt.config import Config  # noqa: E402
-from mrairc_rt.controllers import Limits, MraircParams  # noqa: E402
-from mrairc_rt.references import raster  # noqa: E402
-
 #: "mrairc" is the configured default adaptive law; "mrairc-mit" the MIT-rule law with normalisation and
-#: projection (docs/method.md) whatever the configured law; "mrairc-paper" is Eqs. 15-16 taken literally: the paper's sensitivity, no normalisation, no projection
-#: (only a huge box so that a diverging run stays finite long enough to be reported).
+#: projection (docs/method.md) whatever the configured law; "mrairc-paper" is Eqs. 15-16 taken literally: the
+#: paper's sensitivity, no normalisation, no projection (only a huge box, so that a diverging run stays finite
+#: long enough to be reported).
 CONTROLLERS = ("irc", "mrairc", "mrairc-mit", "mrairc-paper")
 _WIDE = dict(kd_min=-1e12, kd_max=1e12, kt_min=-1e12, kt_max=1e12, kt_kd_max=math.inf, safe=None)
 
