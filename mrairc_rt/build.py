@@ -59,14 +59,10 @@ def build(cfg: Config) -> Built:
 def build_bank(cfg: Config) -> LoadBank:
     m = cfg.controller.mmst
     pr = []
-    steps = []
-    n_resp = int(round(0.05 / cfg.ts_s))  # 50 ms of unit-step response per model
     for load in m.bank_loads_g:
         g = cfg.stage.model_for(load)
         lam, beta = modal_form(*zoh_second_order(g.sigma2, 2 * g.xi * g.wn_rad_s, g.wn_rad_s**2, cfg.ts_s))
         pr.append((lam, beta))
-        k = np.arange(1, n_resp + 1)
-        steps.append(np.real(beta * (1 - lam**k) / (1 - lam)))
     pre = None
     if m.prefilter_hz is not None:
         if not m.prefilter_hz[1] < 0.5 / cfg.ts_s:
@@ -76,15 +72,7 @@ def build_bank(cfg: Config) -> LoadBank:
 
         b, a = signal.butter(2, list(m.prefilter_hz), btype="bandpass", fs=1.0 / cfg.ts_s)
         pre = Tf(tuple(float(x) for x in b), tuple(float(x) for x in a))
-    # model-space coordinates: cumulative RMS distance between neighbouring models' step responses, seen through
-    # the same band-pass as the bank's comparison (J is computed after it, so its geometry is that of these)
-    if pre is not None:
-        from scipy import signal  # noqa: PLC0415 (configure time)
-
-        steps = [signal.lfilter(pre.b, pre.a, r) for r in steps]
-    coords = np.concatenate([[0.0], np.cumsum([np.sqrt(np.mean((b - a) ** 2)) for a, b in zip(steps, steps[1:])])])
-    return LoadBank(m.bank_loads_g, tuple(pr), cfg.ts_s, m.tau_s, m.spread_floor_um2, m.hysteresis, pre, m.rel_spread,
-                    tuple(float(c) for c in coords))
+    return LoadBank(m.bank_loads_g, tuple(pr), cfg.ts_s, m.tau_s, m.spread_floor_um2, m.hysteresis, pre, m.rel_spread)
 
 
 def build_schedule(cfg: Config) -> GainSchedule:

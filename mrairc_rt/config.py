@@ -199,7 +199,8 @@ class ScheduleConfig(Strict):
     freqs_hz: tuple[float, ...]
     kd: tuple[tuple[float, ...], ...]
     kt: tuple[tuple[float, ...], ...]
-    rms_um: tuple[tuple[float, ...], ...] | None = None  # the oracle RMS of each cell (information only)
+    # information only: each row's worst RMS ratio to the oracle over its cell of loads
+    worst_ratio: tuple[tuple[float, ...], ...] | None = None
     note: str = ""
 
     @model_validator(mode="after")
@@ -220,10 +221,13 @@ class ScheduleConfig(Strict):
 class MmstConfig(Strict):
     """Multiple models, switching and tuning (law: mmst): see controllers.Mmst and docs/method.md."""
 
-    # dense where the dynamics change fastest with load (light loads), sparse where they hardly change
+    # dense where the dynamics change fastest with load (light loads), sparse where they hardly change; a model
+    # at 1000 g, where the load rule has a kink (the damping is held above it): the estimate interpolates
+    # responses linearly between neighbouring models, which is exact only if the family is smooth between them
     bank_loads_g: tuple[float, ...] = (0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 700.0,
-                                       800.0, 950.0, 1100.0, 1300.0, 1500.0)
-    # tau_s, gain_slew_s, hysteresis: chosen by `mrairc-rt tune` (seed 0, 55 scenarios; configs/tuned.yaml)
+                                       800.0, 900.0, 1000.0, 1100.0, 1300.0, 1500.0)
+    # tau_s, gain_slew_s, hysteresis, prefilter_hz: chosen by `mrairc-rt tune` (seed 0, 55 scenarios;
+    # configs/tuned.yaml)
     tau_s: float = Field(0.1, gt=0, le=10)
     decide_every: int = Field(50, ge=1, le=100000)
     gain_slew_s: float = Field(0.01, ge=0, le=10)
@@ -231,7 +235,7 @@ class MmstConfig(Strict):
     spread_floor_um2: float = Field(1e-8, ge=0)
     # band-pass (Butterworth, 2nd order each side) on u and y before the models are compared: keeps out DC-gain
     # mismatch (creep, hysteresis offsets, an extra mode's static gain) and unmodelled high modes. None = off
-    prefilter_hz: tuple[float, float] | None = (5.0, 300.0)
+    prefilter_hz: tuple[float, float] | None = (10.0, 300.0)  # chosen by `mrairc-rt tune` against (5, 300)
     rel_spread: float = Field(0.05, ge=0, le=10)  # models are told apart only if J spreads by this fraction
     schedule: ScheduleConfig | None = None  # inline; else read from schedule_file
     schedule_file: str = "schedule.yaml"  # relative to the configs/ directory unless absolute

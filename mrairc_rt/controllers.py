@@ -302,20 +302,26 @@ class LoadBank:
     """A bank of output predictors, one per load of the identified family (the paper's Step 1 identifies the
     nominal AND the loaded models). Each predictor is the ZOH plant of its load in complex modal form,
     ``z <- lam*z + beta*u``, ``y_hat = Re z`` (one complex multiply-add per model and tick), driven by the drive
-    that is actually applied. ``J_i`` is an exponentially weighted mean of the squared prediction error.
-    ``estimate()`` (called every few ms, not every tick) returns the load whose model explains the measured
-    output best, refined by parabolic interpolation, or None when the bank cannot tell the models apart
-    (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
+    that is actually applied. ``J_i`` is an exponentially weighted mean of the squared prediction error
+    ``e_i = y - y_hat_i``, ``C_i`` the same mean of ``e_i * e_(i+1)`` (neighbouring models).
+    ``estimate()`` (called every few ms, not every tick) returns the load whose response explains the measured
+    output best: for each neighbouring pair (a, b) the least-squares weight ``w`` of
+    ``y ~ (1 - w) y_hat_a + w y_hat_b``, i.e. ``w = (J_a - C_ab) / (J_a + J_b - 2 C_ab)``, in the pair whose
+    fit leaves the smallest residual; load = ``load_a + w (load_b - load_a)``. Sensor noise cancels in
+    ``e_a - e_b`` and is uncorrelated with it, so the estimate is unbiased under noise (a fit through the J
+    values alone is pulled toward the middle of a cell by the noise floor). None when the bank cannot tell
+    the models apart (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
 
-    __slots__ = ("loads_g", "lam", "beta", "z", "J", "alpha", "n", "spread_floor", "hysteresis", "_pu", "_py",
-                 "rel_spread", "coords")
+    __slots__ = ("loads_g", "lam", "beta", "z", "J", "C", "alpha", "n", "spread_floor", "hysteresis", "_pu",
+                 "_py", "rel_spread")
 
     def __init__(self, loads_g: tuple[float, ...], poles_residues: tuple[tuple[complex, complex], ...],
                  ts_s: float, tau_s: float = 0.2, spread_floor_um2: float = 1e-8, hysteresis: float = 0.1,
-                 prefilter: Tf | None = None, rel_spread: float = 0.05,
-                 coords: tuple[float, ...] | None = None) -> None:
-        if len(loads_g) < 2 or list(loads_g) != sorted(loads_g):
-            raise ValueError("the bank needs at least two loads, in increasing order")
+                 prefilter: Tf | None = None, rel_spread: float = 0.05) -> None:
+        if len(loads_g) < 2 or list(loads_g) != sorted(set(loads_g)):
+            raise ValueError("the bank needs at least two loads, strictly increasing")
+        if len(poles_residues) != len(loads_g):
+            raise ValueError("one (pole, residue) pair per load")
         if not tau_s > 0:
             raise ValueError("tau_s must be > 0")
         self.loads_g = tuple(float(x) for x in loads_g)
@@ -324,17 +330,14 @@ class LoadBank:
         self.n = len(loads_g)
         self.z = [0j] * self.n
         self.J = [0.0] * self.n
+        self.C = [0.0] * (self.n - 1)
         self.alpha = min(1.0, ts_s / tau_s)
         self.spread_floor = spread_floor_um2
         self.rel_spread = rel_spread
-        # model-space coordinates of the bank (e.g. cumulative response distance between neighbours): the
-        # refinement between models is done in them, where J is close to a parabola, not in grams
-        self.coords = tuple(coords) if coords is not None else self.loads_g
-        if len(self.coords) != len(self.loads_g) or list(self.coords) != sorted(set(self.coords)):
-            raise ValueError("coords must be strictly increasing, one per load")
         self.hysteresis = hysteresis
-        # the same low-pass on the drive and on the measurement (it commutes with every linear predictor), so the
-        # models are compared only in the band where they differ: an unmodelled high mode is kept out
+        # the same band-pass on the drive and on the measurement (it commutes with every linear predictor), so
+        # the models are compared only in the band where they differ: DC offsets and an unmodelled high mode are
+        # kept out
         self._pu = Iir(prefilter) if prefilter is not None else None
         self._py = Iir(prefilter) if prefilter is not None else None
 
@@ -342,6 +345,7 @@ class LoadBank:
         """Predictors at rest for a constant drive; errors forgotten."""
         self.z = [b * u_v / (1.0 - lam) for lam, b in zip(self.lam, self.beta)]
         self.J = [0.0] * self.n
+        self.C = [0.0] * (self.n - 1)
         if self._pu is not None:
             # the band-pass removes DC: the predictors then work on deviations and start at rest at zero
             self._pu.reset_steady(u_v)
@@ -354,43 +358,64 @@ class LoadBank:
         if self._pu is not None:
             y_um = self._py.step(y_um)
             u_applied_v = self._pu.step(u_applied_v)
-        z, J, lam, beta, a = self.z, self.J, self.lam, self.beta, self.alpha
-        for i in range(self.n):
+        z, J, C, lam, beta, a = self.z, self.J, self.C, self.lam, self.beta, self.alpha
+        zi = z[0]
+        e_prev = y_um - zi.real
+        J[0] += a * (e_prev * e_prev - J[0])
+        z[0] = lam[0] * zi + beta[0] * u_applied_v
+        for i in range(1, self.n):
             zi = z[i]
             e = y_um - zi.real
             J[i] += a * (e * e - J[i])
+            C[i - 1] += a * (e_prev * e - C[i - 1])
             z[i] = lam[i] * zi + beta[i] * u_applied_v
+            e_prev = e
+
+    def pair_fit(self, i: int) -> tuple[float, float]:
+        """(w, residual) of the least-squares fit of the output by models i and i + 1, w clamped to [0, 1]."""
+        ja, jb, c = self.J[i], self.J[i + 1], self.C[i]
+        dd = ja + jb - 2.0 * c  # mean square of e_a - e_b = y_hat_b - y_hat_a
+        if not dd > 0.0:
+            return 0.0, ja
+        w = (ja - c) / dd
+        w = 0.0 if w < 0.0 else 1.0 if w > 1.0 else w
+        return w, ja - 2.0 * w * (ja - c) + w * w * dd
 
     def estimate(self, current_g: float) -> float | None:
         J = self.J
         jmin = min(J)
         if max(J) - jmin < self.spread_floor + self.rel_spread * jmin:
             return None
-        i = J.index(jmin)
-        # keep the current estimate unless another model is clearly better (switching hysteresis)
+        best_i, best_w, best_r = 0, 0.0, math.inf
+        for i in range(self.n - 1):
+            w, r = self.pair_fit(i)
+            if r < best_r:
+                best_i, best_w, best_r = i, w, r
+        # from the pair that holds the present estimate, walk to a neighbouring pair while the fit is clamped
+        # toward it and it fits no worse (the estimate is continuous across the model two pairs share) ...
         loads = self.loads_g
-        ic = min(range(self.n), key=lambda k: abs(loads[k] - current_g))
-        if i != ic and J[ic] - jmin < self.hysteresis * J[ic]:
-            i = ic
-            jmin = J[ic]
-        if 0 < i < self.n - 1:
-            # V-shaped refinement in sqrt(J): the prediction error's RMS grows ~linearly with the distance between
-            # models (in model-space coordinates), so a V with equal slopes, fitted on the steeper side, is exact
-            # at a matching model (e_b = 0) and unbiased between models; a parabola through J is pulled off a
-            # matching model by asymmetric neighbours
-            x = self.coords
-            xa, xb, xc = x[i - 1], x[i], x[i + 1]
-            ea, eb, ec = math.sqrt(J[i - 1]), math.sqrt(jmin), math.sqrt(J[i + 1])
-            if ea >= ec:
-                k = (ea - eb) / (xb - xa)
-                xs = min(xb + (eb / k if k > 0 else 0.0), 0.5 * (xb + xc))
-            else:
-                k = (ec - eb) / (xc - xb)
-                xs = max(xb - (eb / k if k > 0 else 0.0), 0.5 * (xa + xb))
-            j = i - 1 if xs < xb else i
-            w = (xs - x[j]) / (x[j + 1] - x[j])
-            return loads[j] + w * (loads[j + 1] - loads[j])
-        return loads[i]
+        i = 0
+        while i < self.n - 2 and loads[i + 1] < current_g:
+            i += 1
+        w, r = self.pair_fit(i)
+        step = 1 if w >= 1.0 else -1 if w <= 0.0 else 0  # one direction only: no walking back and forth
+        while step:
+            j = i + step
+            if not 0 <= j <= self.n - 2:
+                break
+            w2, r2 = self.pair_fit(j)
+            if r2 > r:
+                break
+            i, w, r = j, w2, r2
+            if not (w >= 1.0 if step > 0 else w <= 0.0):
+                break
+        # ... and jump to a distant pair only if it fits clearly better (switching hysteresis on the residual;
+        # under noise every residual carries the same noise floor, so a hysteresis between NEIGHBOURING pairs
+        # would pin the estimate to the edge of the old pair)
+        if best_i != i and best_r < (1.0 - self.hysteresis) * r:
+            i, w = best_i, best_w
+        best_i, best_w = i, w
+        return loads[best_i] + best_w * (loads[best_i + 1] - loads[best_i])
 
 
 class GainSchedule:

@@ -204,6 +204,8 @@ def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = Non
     hal.deactivate()
     hal.close()
     out = summarize(log, sc.freq_hz)
+    if hasattr(ctrl, "load_est_g"):
+        out["load_est_g"] = ctrl.load_est_g  # the MMST law's final load estimate
     out.update({"controller": sc.controller, "load_g": sc.load_g, "freq_hz": sc.freq_hz,
                 "amplitude_um": sc.amplitude_um, "offset_um": sc.offset_um, "duration_s": len(y_d) * ts,
                 "samples": len(log.y)})

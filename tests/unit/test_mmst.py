@@ -1,6 +1,6 @@
 """MMST building blocks against independent computations: the gain schedule's interpolation (scipy), the load
-bank's estimate on open-loop data of a known load, its immunity to a DC offset, and no decision without
-excitation."""
+bank's estimate on open-loop data of a known load, unbiased under sensor noise, its immunity to a DC offset,
+and no decision without excitation."""
 
 import math
 
@@ -42,7 +42,7 @@ def test_schedule_rejects_bad_tables():
         GainSchedule((0.0, 100.0), (10.0,), ((1.0,), (math.nan,)), ((1.0,), (2.0,)))
 
 
-def _open_loop(load_g: float, offset_um: float = 0.0, n: int = 8000, excite: bool = True):
+def _open_loop(load_g: float, offset_um: float = 0.0, n: int = 8000, excite: bool = True, step_v: float = 2.0):
     """Drive the SIL stage (not the bank's code) with a square-ish excitation; return (y, u applied)."""
     ts = CFG.ts_s
     st = SilStage(ts, load_g, models=CFG.stage.explicit_models(), initial_u_v=20.0)
@@ -50,7 +50,7 @@ def _open_loop(load_g: float, offset_um: float = 0.0, n: int = 8000, excite: boo
     st.activate()
     ys, us = [], []
     for k in range(n):
-        u = 20.0 + (2.0 if (k // 500) % 2 else -2.0) * excite
+        u = 20.0 + (step_v if (k // 500) % 2 else -step_v) * excite
         y = st.read() + offset_um
         ys.append(y)
         us.append(st._u_pending_v)  # what the plant will see over the next sample (delay 1)
@@ -58,12 +58,13 @@ def _open_loop(load_g: float, offset_um: float = 0.0, n: int = 8000, excite: boo
     return ys, us
 
 
-@pytest.mark.parametrize("load_g,tol_g", [(0.0, 5.0), (200.0, 5.0), (400.0, 5.0), (950.0, 5.0), (1500.0, 5.0),
-                                          (75.0, 20.0), (650.0, 20.0), (1250.0, 20.0)])
+@pytest.mark.parametrize("load_g,tol_g", [(0.0, 0.5), (200.0, 0.5), (400.0, 0.5), (1000.0, 0.5), (1500.0, 0.5),
+                                          (25.0, 10.0), (75.0, 10.0), (333.0, 10.0), (650.0, 10.0), (950.0, 10.0),
+                                          (1050.0, 10.0), (1250.0, 10.0)])
 def test_bank_identifies_the_load_from_open_loop_data(load_g, tol_g):
-    # exact at the bank's loads, close between them. (Above ~1000 g the models hardly differ — model-space
-    # coordinates 0.716 -> 0.735 over 950-1500 g — and an estimate between two of them can land in the
-    # neighbouring cell: 1050 g reads ~1160 g here; the schedule's gains change little there.)
+    # exact at the bank's loads (a model's own output is fitted with w = 0 or 1), close between them: the
+    # least-squares blend of two neighbouring models' responses is not exactly the response of the load between
+    # them (here 75 g reads 80.6, 950 g 944.5)
     bank = build_bank(CFG)
     ys, us = _open_loop(load_g)
     bank.settle(20.0, ys[0])
@@ -72,13 +73,35 @@ def test_bank_identifies_the_load_from_open_loop_data(load_g, tol_g):
     assert bank.estimate(0.0) == pytest.approx(load_g, abs=tol_g)
 
 
+@pytest.mark.parametrize("load_g", [200.0, 650.0])
+def test_bank_estimate_is_unbiased_under_sensor_noise(load_g):
+    # a small excitation (+-20 mV: +-14 nm of output) under 3 nm RMS of white sensor noise: noise raises every
+    # J alike but cancels in e_a - e_b, so the least-squares weight stays centred on the noise-free estimate
+    ys, us = _open_loop(load_g, step_v=0.02)
+
+    def est(noise_seed):
+        y = np.asarray(ys)
+        if noise_seed is not None:
+            y = y + np.random.default_rng(noise_seed).normal(0.0, 0.003, len(ys))
+        bank = build_bank(CFG)
+        bank.settle(20.0, float(y[0]))
+        for yi, u in zip(y.tolist(), us):
+            bank.step(yi, u)
+        return bank.estimate(0.0)
+
+    clean = est(None)
+    noisy = [est(s) for s in range(5)]
+    assert all(abs(e - clean) < 12.0 for e in noisy)
+    assert abs(np.mean(noisy) - clean) < 5.0
+
+
 def test_bank_ignores_a_dc_offset_of_the_measurement():
     bank = build_bank(CFG)
     ys, us = _open_loop(750.0, offset_um=0.8)  # e.g. an unmodelled mode's static gain, creep
     bank.settle(20.0, ys[0])
     for y, u in zip(ys, us):
         bank.step(y, u)
-    assert bank.estimate(0.0) == pytest.approx(750.0, abs=40.0)
+    assert bank.estimate(0.0) == pytest.approx(750.0, abs=10.0)
 
 
 def test_bank_makes_no_decision_without_excitation():
