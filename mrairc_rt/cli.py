@@ -146,14 +146,14 @@ def cmd_simulate(args) -> int:
 
 # ---- oracle -----------------------------------------------------------------------------------------------------
 def cmd_oracle(args) -> int:
-    from mrairc_rt.oracle import oracle
+    from mrairc_rt.oracle import oracle, schedule_seeds
     from mrairc_rt.sim import Scenario
 
     cfg = load_config(args.config)
     sc = Scenario(controller="irc", load_g=args.load_g, freq_hz=args.freq_hz, amplitude_um=args.amplitude_um,
                   offset_um=args.offset_um, scan_s=args.duration_s)
     t0 = time.perf_counter()
-    out = oracle(cfg, sc)
+    out = oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
     out["wall_s"] = time.perf_counter() - t0
     print(_json(out) if args.json else "\n".join(f"{k:>12}: {v}" for k, v in out.items()))
     return 0

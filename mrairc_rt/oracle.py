@@ -33,64 +33,65 @@ def _unconstrained(cfg: Config) -> Config:
             "safe_set": cfg.controller.limits.safe_set.model_copy(update={"enabled": False})})})})
 
 
-def oracle_column(cfg: Config, loads_g: tuple[float, ...], freq_hz: float, safe=None, n_grid: int = 10,
-                  first_evals: int = 80, next_evals: int = 40, coarse: int = 6, jump: float = 0.85,
-                  robust_g: float = 0.0) -> list[dict]:
-    """Oracle gains along increasing loads at one scan frequency, by continuation: a thorough search at the
-    first load, then each next load starts from the previous optimum (Nelder-Mead in log gains). The RMS
-    surface is a narrow, bumpy valley with many near-equal optima; continuation follows ONE branch of it, so
-    the table is smooth in load and interpolating between rows stays near the valley. A coarse grid is also
-    evaluated at each load and taken instead only when it is clearly better (by the factor ``jump``).
-    With ``robust_g`` > 0 each row minimises the WORST RMS over the loads load - robust_g, load, load + robust_g
-    (clipped to the table's range): gains that hold up when the load estimate is off, or between rows."""
+def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle_rms_um: tuple[float, ...],
+                 seeds: tuple[tuple[float, float], ...] = (), safe=None, n_grid: int = 5, max_evals: int = 60,
+                 kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0)) -> dict:
+    """Fixed gains that minimise the WORST ratio RMS(load) / oracle_rms(load) over ``loads_g`` (one schedule
+    row's cell: the row's load and the loads half-way to its neighbours), stable for all of them and inside
+    ``safe``. The RMS surface (Eq. 22 at the MAX-optimal delay of Eq. 21) is discontinuous in the gains where
+    k* jumps, so an oracle optimum often sits on the edge of a cliff: 10 g off, the same gains cost 1.4x.
+    Minimising the worst ratio keeps the row off the cliffs of its whole cell, and normalising by each load's
+    own oracle keeps the heaviest load of the cell (largest RMS) from dominating. Start: the best of
+    ``seeds`` (e.g. the oracle gains of the cell's loads) and a coarse grid, then Nelder-Mead in log gains."""
+    if len(loads_g) != len(oracle_rms_um) or not loads_g:
+        raise ValueError("one oracle RMS per load")
     cfg = _unconstrained(cfg)
     built = build(cfg)
-    out = []
-    prev = None
-    lo_g, hi_g = min(loads_g), max(loads_g)
+    scs = [Scenario(controller="irc", load_g=g, freq_hz=freq_hz) for g in loads_g]
+    plants = [cfg.stage.model_for(g) for g in loads_g]
     d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
-    for load in loads_g:
-        sc = Scenario(controller="irc", load_g=load, freq_hz=freq_hz)
-        around = sorted({min(hi_g, max(lo_g, load + k * robust_g)) for k in (-1, 0, 1)})
-        scs = [Scenario(controller="irc", load_g=g, freq_hz=freq_hz) for g in around]
-        plants = [cfg.stage.model_for(g) for g in around]
 
-        def ok(kd, kt):
-            return all(is_stable(p, d, kd, kt, ts, delay, 1e-4) for p in plants) and (
-                safe is None or safe.contains(kd, kt))
+    def ratios(kd, kt):
+        if not (all(is_stable(p, d, kd, kt, ts, delay, 1e-4) for p in plants)
+                and (safe is None or safe.contains(kd, kt))):
+            return None
+        return [_rms(cfg, built, c, kd, kt)[0] / o for c, o in zip(scs, oracle_rms_um)]
 
-        def f(x):
-            kd, kt = math.exp(x[0]), math.exp(x[1])
-            return max(_rms(cfg, built, c, kd, kt)[0] for c in scs) if ok(kd, kt) else 1e3
+    def f(x):
+        r = ratios(math.exp(x[0]), math.exp(x[1]))
+        return 1e3 if r is None else max(r)
 
-        cands = []
-        n = n_grid if prev is None else coarse
-        for kd in np.geomspace(300.0, 15000.0, n):
-            for kt in np.geomspace(50.0, 800.0, n):
-                if ok(kd, kt):
-                    cands.append((f([math.log(kd), math.log(kt)]), math.log(kd), math.log(kt)))
-        grid_best = min(cands) if cands else (math.inf, 0.0, 0.0)
-        if prev is None:
-            start = grid_best
-        else:
-            warm = (f(prev), prev[0], prev[1])
-            start = grid_best if grid_best[0] < jump * warm[0] else warm
-        res = minimize(f, [start[1], start[2]], method="Nelder-Mead",
-                       options={"maxfev": first_evals if prev is None else next_evals, "xatol": 0.005,
-                                "fatol": 1e-7, "initial_simplex": None})
-        x = res.x if res.fun <= start[0] else np.array([start[1], start[2]])
-        prev = (float(x[0]), float(x[1]))
-        kd, kt = math.exp(prev[0]), math.exp(prev[1])
-        r, s = _rms(cfg, built, sc, kd, kt)
-        out.append({"load_g": load, "freq_hz": freq_hz, "kd": kd, "kt": kt, "rms_um": r, "max_um": s["max_um"],
-                    "worst_rms_um": float(f(prev)) if robust_g > 0 else r})
-    return out
+    starts = [(float(kd), float(kt)) for kd, kt in seeds]
+    starts += [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid) for kt in np.geomspace(*kt_range, n_grid)]
+    best = min((f([math.log(kd), math.log(kt)]), math.log(kd), math.log(kt)) for kd, kt in starts)
+    if best[0] >= 1e3:
+        raise ValueError(f"no gains stable for every load of {loads_g} inside the safe set")
+    res = minimize(f, [best[1], best[2]], method="Nelder-Mead",
+                   options={"maxfev": max_evals, "xatol": 0.003, "fatol": 1e-4})
+    x = res.x if res.fun < best[0] else np.array([best[1], best[2]])
+    kd, kt = math.exp(float(x[0])), math.exp(float(x[1]))
+    r = ratios(kd, kt)
+    return {"freq_hz": freq_hz, "loads_g": list(loads_g), "kd": kd, "kt": kt, "worst_ratio": max(r),
+            "ratios": r, "oracle_rms_um": list(oracle_rms_um), "seeds": [list(x) for x in seeds]}
+
+
+def schedule_seeds(cfg: Config, sc: Scenario) -> tuple[tuple[float, float], ...]:
+    """The configured MMST schedule's gains for the scenario's load and frequency, as an extra start for the
+    oracle: the yardstick is then never worse than the schedule's own fixed gains (a search that misses a
+    narrow basin would otherwise flatter the adaptive law with ratios below 1). () without a schedule."""
+    from mrairc_rt.build import build_schedule  # noqa: PLC0415
+
+    try:
+        return (build_schedule(cfg).lookup(sc.load_g, sc.freq_hz),)
+    except (FileNotFoundError, ValueError):
+        return ()
 
 
 def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0),
-           refine: bool = True, max_evals: int = 60, safe=None) -> dict:
+           refine: bool = True, max_evals: int = 60, safe=None, seeds: tuple[tuple[float, float], ...] = ()) -> dict:
     """Best fixed gains for ``sc`` (its controller field is ignored). With ``safe`` (a SafeSet), only gains
-    inside it are considered: the best gains that are also stable for every load of the envelope."""
+    inside it are considered: the best gains that are also stable for every load of the envelope. ``seeds``:
+    gains tried beside the grid (the refinement starts from the best of all)."""
     # unconstrained by the run-time box: the oracle searches every gain the loop is stable with
     cfg = _unconstrained(cfg)
     built = build(cfg)
@@ -98,14 +99,14 @@ def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0
     d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
     best = (math.inf, None, None, None)
     evals = 0
-    for kd in np.geomspace(*kd_range, n_grid):
-        for kt in np.geomspace(*kt_range, n_grid):
-            if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
-                continue
-            r, s = _rms(cfg, built, sc, float(kd), float(kt))
-            evals += 1
-            if r < best[0]:
-                best = (r, float(kd), float(kt), s)
+    cands = [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid) for kt in np.geomspace(*kt_range, n_grid)]
+    for kd, kt in [*cands, *((float(a), float(b)) for a, b in seeds)]:
+        if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
+            continue
+        r, s = _rms(cfg, built, sc, kd, kt)
+        evals += 1
+        if r < best[0]:
+            best = (r, kd, kt, s)
     if best[1] is None:
         raise ValueError("no stable fixed gains found in the search box")
     if refine:

@@ -46,9 +46,11 @@ def settle_time(t: np.ndarray, x: np.ndarray, target: float, tol: float = 0.02) 
 
 def _oracle_cell(args):
     cfg_dict, f, g = args
-    from mrairc_rt.oracle import oracle
+    from mrairc_rt.oracle import oracle, schedule_seeds
 
-    return oracle(Config.model_validate(cfg_dict), Scenario(controller="irc", load_g=g, freq_hz=f))
+    cfg = Config.model_validate(cfg_dict)
+    sc = Scenario(controller="irc", load_g=g, freq_hz=f)
+    return oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
 
 
 def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False) -> list[dict]:

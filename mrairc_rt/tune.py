@@ -1,9 +1,10 @@
 """``mrairc-rt tune``: the adaptation's free parameters chosen by search instead of the paper's trial and
 error (its Step 4). Offline code.
 
-Stage 1, the gain schedule: for every (load of the bank, scan frequency) the oracle (best fixed IRC gains,
-numerical search) restricted to the gain set that is stable for EVERY load of the envelope. That table is
-what the MMST law switches to.
+Stage 1, the gain schedule (``--schedule compute``): the oracle (best fixed IRC gains, numerical search,
+restricted to the gain set that is stable for EVERY load of the envelope) at every schedule row's load and
+half-way between rows, then for each (row, scan frequency) the gains with the smallest worst ratio to those
+oracles over the row's cell. That table is what the MMST law switches to.
 Stage 2, the free parameters of the law (estimator time constant, switching hysteresis, gain slew): each
 candidate runs on a scenario set drawn from the envelope (the paper's grid plus seeded random scenarios:
 load 0-1500 g, 1-50 Hz, 0.2-10 um, offsets inside the stroke, noise up to 3 nm, quantisation, an unmodelled
@@ -34,9 +35,14 @@ import yaml
 from mrairc_rt.config import Config
 
 FREQS_HZ = (2.0, 5.0, 10.0, 20.0, 50.0)
-SCHEDULE_LOADS_G = tuple(float(x) for x in range(0, 1501, 100))
+# rows every 25 g where the best gains change fastest with load (and the RMS valley is narrowest), every 50 g to
+# 1000 g, every 100 g above (where the loads hardly differ)
+SCHEDULE_LOADS_G = tuple(float(x) for x in (*range(0, 300, 25), *range(300, 1000, 50), *range(1000, 1501, 100)))
 PAPER_GRID = tuple((f, g) for f in (5.0, 10.0, 20.0) for g in (0.0, 200.0, 400.0, 800.0, 1000.0))
-CANDIDATES = {"tau_s": (0.1, 0.2, 0.4), "gain_slew_s": (0.01, 0.05), "hysteresis": (0.05, 0.2)}
+# the bank's band-pass low edge decides how much a DC-gain mismatch (an unmodelled mode's static gain, creep)
+# can pull the estimate at slow scans, against how much of a slow scan's excitation the bank sees
+CANDIDATES = {"tau_s": (0.1, 0.2, 0.4), "gain_slew_s": (0.01, 0.05), "hysteresis": (0.05, 0.2),
+              "prefilter_hz": ((5.0, 300.0), (10.0, 300.0))}
 
 
 # ---- jobs (top-level functions: they run in worker processes) ----------------------------------------------
@@ -44,16 +50,26 @@ def _cfg(cfg_dict: dict) -> Config:
     return Config.model_validate(cfg_dict)
 
 
-ROBUST_G = 25.0  # each schedule row holds for loads +-25 g around it (estimate error, between rows)
-
-
-def job_schedule_column(cfg_dict: dict, loads_g: list[float], freq_hz: float) -> dict:
+def job_point_oracle(cfg_dict: dict, freq_hz: float, load_g: float, n_grid: int, max_evals: int) -> dict:
+    """The oracle (best fixed gains) of the schedule's scenario at one load, inside the all-load stable set."""
     from mrairc_rt.build import build
-    from mrairc_rt.oracle import oracle_column
+    from mrairc_rt.oracle import oracle
+    from mrairc_rt.sim import Scenario
 
     cfg = _cfg(cfg_dict)
-    col = oracle_column(cfg, tuple(loads_g), freq_hz, safe=build(cfg).limits.safe, coarse=4, robust_g=ROBUST_G)
-    return {"column": col}
+    r = oracle(cfg, Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz), n_grid=n_grid,
+               max_evals=max_evals, safe=build(cfg).limits.safe)
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+
+
+def job_schedule_row(cfg_dict: dict, freq_hz: float, loads_g: list[float], oracle_rms_um: list[float],
+                     seeds: list[list[float]], n_grid: int, max_evals: int) -> dict:
+    from mrairc_rt.build import build
+    from mrairc_rt.oracle import robust_gains
+
+    cfg = _cfg(cfg_dict)
+    return robust_gains(cfg, freq_hz, tuple(loads_g), tuple(oracle_rms_um), tuple(map(tuple, seeds)),
+                        safe=build(cfg).limits.safe, n_grid=n_grid, max_evals=max_evals)
 
 
 def job_oracle(cfg_dict: dict, scenario: dict, n_grid: int, max_evals: int) -> dict:
@@ -174,26 +190,88 @@ def make_executor(scheduler: str | None, workers: int):
 
 
 # ---- the tuner ------------------------------------------------------------------------------------------------
-def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool) -> dict:
-    """Stage 1: one oracle continuation column per scan frequency (jobs in parallel)."""
-    jobs = [(_key("column", base["stage"], base["controller"]["limits"], base["loop"], list(loads_g), f, ROBUST_G),
-             job_schedule_column, (base, list(loads_g), f)) for f in freqs_hz]
-    cols = [c["column"] for c in run_jobs(ex, state, jobs, "schedule (oracle columns)", quiet).values()]
-    n_f = len(freqs_hz)
-    return {"loads_g": list(loads_g), "freqs_hz": list(freqs_hz),
-            "kd": [[cols[j][i]["kd"] for j in range(n_f)] for i in range(len(loads_g))],
-            "kt": [[cols[j][i]["kt"] for j in range(n_f)] for i in range(len(loads_g))],
-            "rms_um": [[cols[j][i]["rms_um"] for j in range(n_f)] for i in range(len(loads_g))],
-            "note": f"mrairc-rt tune: gains inside the all-load stable set minimising the worst RMS over load "
-                    f"+-{ROBUST_G:g} g (continuation in load), 2 um raster, 10 um offset"}
+def schedule_cells(loads_g) -> list[tuple[float, ...]]:
+    """Each row's cell: the loads half-way to its neighbouring rows, and the row's own load."""
+    L = [float(x) for x in loads_g]
+    cells = []
+    for i, g in enumerate(L):
+        lo = 0.5 * (L[i - 1] + g) if i > 0 else g
+        hi = 0.5 * (g + L[i + 1]) if i < len(L) - 1 else g
+        cells.append(tuple(sorted({lo, g, hi})))
+    return cells
+
+
+def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
+                     point_search: tuple[int, int] = (10, 50), row_search: tuple[int, int] = (5, 60),
+                     polish_passes: int = 2, polish_evals: int = 40) -> dict:
+    """Stage 1: (a) the oracle at every row's load and every half-way load between rows, polished by restarts
+    from the neighbouring loads' optima; (b) per row, the gains
+    with the smallest worst ratio to those oracles over the row's cell (``oracle.robust_gains``): the load
+    estimate may be anywhere in the cell. Jobs in parallel; rows are independent. ``point_search`` and
+    ``row_search`` are (grid points per axis, Nelder-Mead evaluations) of the two searches.
+    Returns (the row results, frequency-major; the schedule as ``ScheduleConfig`` fields)."""
+    fix = (base["stage"], base["controller"]["limits"], base["loop"], base["hal"]["sil"]["compute_delay_samples"])
+    cells = schedule_cells(loads_g)
+    points = sorted({(f, g) for f in freqs_hz for c in cells for g in c})
+    pjobs = [(_key("point", *fix, f, g, *point_search), job_point_oracle, (base, f, g, *point_search))
+             for f, g in points]
+    pts = dict(zip(points, run_jobs(ex, state, pjobs, "schedule: oracle per load", quiet).values()))
+    # the RMS valley is narrow: an independent search at one load often misses the basin its neighbour found
+    # (5 Hz: 0.00237 um at 187.5 g, 0.00286 at 200 g). Polish passes: each load restarts from the best of its
+    # own and its neighbours' gains (+-2 loads), keeping whichever is better
+    for k in range(polish_passes):
+        pjobs, order = [], []
+        for f in freqs_hz:
+            col = [g for ff, g in points if ff == f]
+            for i, g in enumerate(col):
+                seeds = [[pts[(f, h)]["kd"], pts[(f, h)]["kt"]] for h in col[max(0, i - 2):i + 3]]
+                pjobs.append((_key("polish", *fix, f, g, seeds, polish_evals), job_schedule_row,
+                              (base, f, [g], [1.0], seeds, 0, polish_evals)))
+                order.append((f, g))
+        res = run_jobs(ex, state, pjobs, f"schedule: polish {k + 1}/{polish_passes}", quiet).values()
+        for key, r in zip(order, res):
+            if r["worst_ratio"] < pts[key]["rms_um"]:
+                pts[key] = {"kd": r["kd"], "kt": r["kt"], "rms_um": r["worst_ratio"]}
+    rjobs = []
+    for f in freqs_hz:
+        for i, cell in enumerate(cells):
+            near = {g for c in cells[max(0, i - 1):i + 2] for g in c}
+            seeds = [[pts[(f, g)]["kd"], pts[(f, g)]["kt"]] for g in sorted(near)]
+            ora = [pts[(f, g)]["rms_um"] for g in cell]
+            rjobs.append((_key("row", *fix, f, cell, ora, seeds, *row_search), job_schedule_row,
+                          (base, f, list(cell), ora, seeds, *row_search)))
+    rows = list(run_jobs(ex, state, rjobs, "schedule: robust rows", quiet).values())
+    n_f, n_l = len(freqs_hz), len(loads_g)
+    at = lambda i, j: rows[j * n_l + i]  # noqa: E731
+    return rows, {"loads_g": [float(x) for x in loads_g], "freqs_hz": [float(x) for x in freqs_hz],
+            "kd": [[at(i, j)["kd"] for j in range(n_f)] for i in range(n_l)],
+            "kt": [[at(i, j)["kt"] for j in range(n_f)] for i in range(n_l)],
+            "worst_ratio": [[at(i, j)["worst_ratio"] for j in range(n_f)] for i in range(n_l)],
+            "note": "mrairc-rt tune: per row, the gains inside the all-load stable set with the smallest worst "
+                    "RMS ratio to the oracle over the row's cell (its load and the loads half-way to its "
+                    "neighbours), 2 um raster, 10 um offset"}
+
+
+def write_schedule(path: Path, schedule: dict) -> None:
+    """The schedule as a config overlay (``controller.mmst.schedule``): loadable on its own or as
+    ``controller.mmst.schedule_file``."""
+    sch = {k: ([[round(v, 6) for v in r] for r in val] if k in ("kd", "kt", "worst_ratio") else val)
+           for k, val in schedule.items()}
+    head = ("# Gain schedule of the MMST law (controller.adaptation.law: mmst), written by\n"
+            "# `mrairc-rt tune --schedule compute --schedule-out`: per load row and scan frequency, the fixed gains\n"
+            "# inside the gain set stable for every load 0-1500 g with the smallest worst RMS ratio to the oracle\n"
+            "# over the row's cell (its load and the loads half-way to its neighbours). A valid config on its own.\n")
+    path.write_text(head + yaml.safe_dump({"controller": {"mmst": {"schedule": sch}}}, sort_keys=False,
+                                          default_flow_style=None, width=200))
 
 
 def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: str | None = None,
          workers: int = 2, state_path: Path | None = None, quiet: bool = False, oracle_grid: int = 8,
          oracle_evals: int = 40, candidates: dict | None = None, loads_g: tuple[float, ...] | None = None,
-         freqs_hz: tuple[float, ...] = FREQS_HZ, schedule_mode: str = "reuse", grid=PAPER_GRID) -> dict:
-    """Stage 1 (``schedule_mode="compute"``) recomputes the gain schedule, ``"reuse"`` takes the configured one
-    (configs/schedule.yaml); stage 2 always runs."""
+         freqs_hz: tuple[float, ...] = FREQS_HZ, schedule_mode: str = "reuse", grid=PAPER_GRID,
+         schedule_out: Path | None = None) -> dict:
+    """Stage 1 (``schedule_mode="compute"``) recomputes the gain schedule (also written to ``schedule_out`` if
+    given), ``"reuse"`` takes the configured one (configs/schedule.yaml); stage 2 always runs."""
     if schedule_mode not in ("reuse", "compute"):
         raise ValueError(f"schedule_mode must be 'reuse' or 'compute', got {schedule_mode!r}")
     t0 = time.perf_counter()
@@ -206,7 +284,9 @@ def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: s
         if schedule_mode == "reuse":
             schedule = cfg.controller.mmst.load_schedule().model_dump(mode="json")
         else:
-            schedule = compute_schedule(ex, state, base, loads_g, freqs_hz, quiet)
+            _, schedule = compute_schedule(ex, state, base, loads_g, freqs_hz, quiet)
+            if schedule_out is not None:
+                write_schedule(schedule_out, schedule)
         # stage 2: oracle per scenario, then the candidates
         scen = scenario_set(n_random, seed, grid=grid)
         ojobs = [(_key("oracle", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
@@ -263,7 +343,9 @@ def add_arguments(p) -> None:
     p.add_argument("--workers", type=int, default=2, help="local worker processes")
     p.add_argument("--state", default=None, help="resume file (default OUT.state.jsonl)")
     p.add_argument("--schedule", choices=("reuse", "compute"), default="reuse",
-                   help="reuse the configured gain schedule (default) or recompute it (stage 1, ~5 min)")
+                   help="reuse the configured gain schedule (default) or recompute it (stage 1, about 1 h on 2 cores)")
+    p.add_argument("--schedule-out", default=None,
+                   help="with --schedule compute: also write the schedule alone (e.g. configs/schedule.yaml)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
 
@@ -273,11 +355,13 @@ def main(args) -> int:
 
     if args.scenarios < 0 or args.workers < 1:
         raise ValueError("--scenarios must be >= 0 and --workers >= 1")
+    if args.schedule_out and args.schedule != "compute":
+        raise ValueError("--schedule-out needs --schedule compute")
     cfg = load_config(args.config)
     out = Path(args.out)
     res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
                state_path=Path(args.state) if args.state else None, quiet=args.quiet,
-               schedule_mode=args.schedule)
+               schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None)
     summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "scheduler", "seed")}
     if args.json:
         from mrairc_rt.cli import _json
