@@ -62,7 +62,8 @@ def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle
         return 1e3 if r is None else max(r)
 
     starts = [(float(kd), float(kt)) for kd, kt in seeds]
-    starts += [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid) for kt in np.geomspace(*kt_range, n_grid)]
+    starts += [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid)
+               for kt in np.geomspace(*kt_range, n_grid)]
     best = min((f([math.log(kd), math.log(kt)]), math.log(kd), math.log(kt)) for kd, kt in starts)
     if best[0] >= 1e3:
         raise ValueError(f"no gains stable for every load of {loads_g} inside the safe set")

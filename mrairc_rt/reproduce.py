@@ -166,7 +166,8 @@ def to_markdown(res: dict) -> str:
     lines += ["", "## Fig. 9 grid (simulation)", "",
               "RMS (MAX) in um. `mrairc` = the default MMST law; `mrairc-mit` = MIT rule with normalisation and "
               "projection; `literal` = Eqs. 15-16 with Eq. 20's gains as printed"
-              + ("; `oracle` = the best fixed-gain IRC for the cell (numerical search)." if ora else "."), "",
+              + ("; `oracle` = the best fixed-gain IRC for the cell (numerical search: a 12 x 12 grid and the "
+                 "schedule's gains for the cell, then Nelder-Mead)." if ora else "."), "",
               "| f (Hz) | load (g) | IRC | mrairc | mrairc-mit | literal |" + (" oracle |" if ora else "")
               + " mrairc/IRC |" + (" mrairc/oracle |" if ora else "") + " mrairc kd, kt |",
               "|---|---|---|---|---|---|" + ("---|" if ora else "") + "---|" + ("---|" if ora else "") + "---|"]
