@@ -95,6 +95,22 @@ def test_bank_estimate_is_unbiased_under_sensor_noise(load_g):
     assert abs(np.mean(noisy) - clean) < 5.0
 
 
+def test_bank_estimate_leaves_the_edge_of_the_old_pair_under_noise():
+    # the estimate sits at 100 g (a bank load, edge of the pairs 50-100 and 100-150); the stage is at 110 g.
+    # Under noise every pair's residual carries the same floor, so a hysteresis between neighbouring pairs
+    # would keep it at 100 g (it did, with this +-2 nm excitation under 3 nm of noise); the walk to the
+    # neighbouring pair does not
+    ys, us = _open_loop(110.0, step_v=0.003)
+    y = np.asarray(ys) + np.random.default_rng(1).normal(0.0, 0.003, len(ys))
+    bank = build_bank(CFG)
+    bank.settle(20.0, float(y[0]))
+    for yi, u in zip(y.tolist(), us):
+        bank.step(yi, u)
+    from_below, from_above, fresh = bank.estimate(100.0), bank.estimate(150.0), bank.estimate(0.0)
+    assert abs(from_below - 110.0) < 8.0 and abs(from_above - 110.0) < 8.0
+    assert from_below == pytest.approx(fresh) and from_above == pytest.approx(fresh)
+
+
 def test_bank_ignores_a_dc_offset_of_the_measurement():
     bank = build_bank(CFG)
     ys, us = _open_loop(750.0, offset_um=0.8)  # e.g. an unmodelled mode's static gain, creep
