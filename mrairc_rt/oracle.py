@@ -33,6 +33,37 @@ def _unconstrained(cfg: Config) -> Config:
             "safe_set": cfg.controller.limits.safe_set.model_copy(update={"enabled": False})})})})
 
 
+def _search(cost, starts, max_evals: int, xatol: float, fatol: float) -> tuple:
+    """The best of ``cost(kd, kt)`` over ``starts`` (gain pairs; ``None`` = infeasible, skipped), then Nelder-Mead
+    in log gains from it (infeasible = 1e3), kept only if better. Returns (value, kd, kt, feasible starts,
+    Nelder-Mead evaluations); kd is None when no start is feasible with a finite cost."""
+    best: tuple[float, float | None, float | None] = (math.inf, None, None)
+    n_ok = 0
+    for kd, kt in starts:
+        v = cost(kd, kt)
+        if v is None:
+            continue
+        n_ok += 1
+        if v < best[0]:
+            best = (v, kd, kt)
+    if best[1] is None or max_evals <= 0:
+        return (*best, n_ok, 0)
+
+    def f(x):
+        v = cost(math.exp(x[0]), math.exp(x[1]))
+        return 1e3 if v is None else v
+
+    res = minimize(f, [math.log(best[1]), math.log(best[2])], method="Nelder-Mead",
+                   options={"maxfev": max_evals, "xatol": xatol, "fatol": fatol})
+    if res.fun < best[0]:
+        best = (float(res.fun), math.exp(res.x[0]), math.exp(res.x[1]))
+    return (*best, n_ok, int(res.nfev))
+
+
+def _grid(kd_range, kt_range, n_grid: int) -> list[tuple[float, float]]:
+    return [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid) for kt in np.geomspace(*kt_range, n_grid)]
+
+
 def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle_rms_um: tuple[float, ...],
                  seeds: tuple[tuple[float, float], ...] = (), safe=None, n_grid: int = 5, max_evals: int = 60,
                  kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0)) -> dict:
@@ -57,20 +88,14 @@ def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle
             return None
         return [_rms(cfg, built, c, kd, kt)[0] / o for c, o in zip(scs, oracle_rms_um)]
 
-    def f(x):
-        r = ratios(math.exp(x[0]), math.exp(x[1]))
-        return 1e3 if r is None else max(r)
+    def worst(kd, kt):
+        r = ratios(kd, kt)
+        return None if r is None else max(r)
 
-    starts = [(float(kd), float(kt)) for kd, kt in seeds]
-    starts += [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid)
-               for kt in np.geomspace(*kt_range, n_grid)]
-    best = min((f([math.log(kd), math.log(kt)]), math.log(kd), math.log(kt)) for kd, kt in starts)
-    if best[0] >= 1e3:
+    starts = [(float(kd), float(kt)) for kd, kt in seeds] + _grid(kd_range, kt_range, n_grid)
+    _, kd, kt, _, _ = _search(worst, starts, max_evals, xatol=0.003, fatol=1e-4)
+    if kd is None:
         raise ValueError(f"no gains stable for every load of {loads_g} inside the safe set")
-    res = minimize(f, [best[1], best[2]], method="Nelder-Mead",
-                   options={"maxfev": max_evals, "xatol": 0.003, "fatol": 1e-4})
-    x = res.x if res.fun < best[0] else np.array([best[1], best[2]])
-    kd, kt = math.exp(float(x[0])), math.exp(float(x[1]))
     r = ratios(kd, kt)
     return {"freq_hz": freq_hz, "loads_g": list(loads_g), "kd": kd, "kt": kt, "worst_ratio": max(r),
             "ratios": r, "oracle_rms_um": list(oracle_rms_um), "seeds": [list(x) for x in seeds]}
@@ -98,32 +123,17 @@ def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0
     built = build(cfg)
     plant = cfg.stage.model_for(sc.load_g)
     d, ts, delay = built.design.d, cfg.ts_s, cfg.hal.sil.compute_delay_samples
-    best = (math.inf, None, None, None)
-    evals = 0
-    cands = [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid) for kt in np.geomspace(*kt_range, n_grid)]
-    for kd, kt in [*cands, *((float(a), float(b)) for a, b in seeds)]:
-        if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
-            continue
-        r, s = _rms(cfg, built, sc, kd, kt)
-        evals += 1
-        if r < best[0]:
-            best = (r, kd, kt, s)
-    if best[1] is None:
-        raise ValueError("no stable fixed gains found in the search box")
-    if refine:
-        def f(x):
-            kd, kt = math.exp(x[0]), math.exp(x[1])
-            if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
-                return 1e3
-            return _rms(cfg, built, sc, kd, kt)[0]
 
-        res = minimize(f, [math.log(best[1]), math.log(best[2])], method="Nelder-Mead",
-                       options={"maxfev": max_evals, "xatol": 0.01, "fatol": 1e-6})
-        evals += res.nfev
-        if res.fun < best[0]:
-            kd, kt = math.exp(res.x[0]), math.exp(res.x[1])
-            r, s = _rms(cfg, built, sc, kd, kt)
-            best = (r, kd, kt, s)
-    r, kd, kt, s = best
+    def rms(kd, kt):
+        if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
+            return None
+        return _rms(cfg, built, sc, kd, kt)[0]
+
+    starts = _grid(kd_range, kt_range, n_grid) + [(float(a), float(b)) for a, b in seeds]
+    _, kd, kt, n_ok, n_nm = _search(rms, starts, max_evals if refine else 0, xatol=0.01, fatol=1e-6)
+    if kd is None:
+        raise ValueError("no stable fixed gains found in the search box")
+    evals = n_ok + n_nm
+    r, s = _rms(cfg, built, sc, kd, kt)
     return {"load_g": sc.load_g, "freq_hz": sc.freq_hz, "amplitude_um": sc.amplitude_um, "kd": kd, "kt": kt,
             "rms_um": r, "max_um": s["max_um"], "k_star": s["k_star"], "evaluations": evals}
