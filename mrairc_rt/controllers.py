@@ -306,8 +306,8 @@ class LoadBank:
     ``e_i = y - y_hat_i``, ``C_i`` the same mean of ``e_i * e_(i+1)`` (neighbouring models).
     ``estimate()`` (called every few ms, not every tick) returns the load whose response explains the measured
     output best: for each neighbouring pair (a, b) the least-squares weight ``w`` of
-    ``y ~ (1 - w) y_hat_a + w y_hat_b``, i.e. ``w = (J_a - C_ab) / (J_a + J_b - 2 C_ab)``, in the pair whose
-    fit leaves the smallest residual; load = ``load_a + w (load_b - load_a)``. Sensor noise cancels in
+    ``y ~ (1 - w) y_hat_a + w y_hat_b``, i.e. ``w = (J_a - C_ab) / (J_a + J_b - 2 C_ab)``; load =
+    ``load_a + w (load_b - load_a)`` in the pair the present estimate walks to (or, clearly better, jumps to). Sensor noise cancels in
     ``e_a - e_b`` and is uncorrelated with it, so the estimate is unbiased under noise (a fit through the J
     values alone is pulled toward the middle of a cell by the noise floor). None when the bank cannot tell
     the models apart (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
@@ -386,36 +386,29 @@ class LoadBank:
         jmin = min(J)
         if max(J) - jmin < self.spread_floor + self.rel_spread * jmin:
             return None
-        best_i, best_w, best_r = 0, 0.0, math.inf
-        for i in range(self.n - 1):
-            w, r = self.pair_fit(i)
-            if r < best_r:
-                best_i, best_w, best_r = i, w, r
+        fits = [self.pair_fit(i) for i in range(self.n - 1)]  # (w, residual) per neighbouring pair
+        best_i = min(range(self.n - 1), key=lambda k: fits[k][1])
         # from the pair that holds the present estimate, walk to a neighbouring pair while the fit is clamped
         # toward it and it fits no worse (the estimate is continuous across the model two pairs share) ...
         loads = self.loads_g
         i = 0
         while i < self.n - 2 and loads[i + 1] < current_g:
             i += 1
-        w, r = self.pair_fit(i)
+        w, r = fits[i]
         step = 1 if w >= 1.0 else -1 if w <= 0.0 else 0  # one direction only: no walking back and forth
         while step:
             j = i + step
-            if not 0 <= j <= self.n - 2:
+            if not 0 <= j <= self.n - 2 or fits[j][1] > r:
                 break
-            w2, r2 = self.pair_fit(j)
-            if r2 > r:
-                break
-            i, w, r = j, w2, r2
+            i, (w, r) = j, fits[j]
             if not (w >= 1.0 if step > 0 else w <= 0.0):
                 break
         # ... and jump to a distant pair only if it fits clearly better (switching hysteresis on the residual;
         # under noise every residual carries the same noise floor, so a hysteresis between NEIGHBOURING pairs
         # would pin the estimate to the edge of the old pair)
-        if best_i != i and best_r < (1.0 - self.hysteresis) * r:
-            i, w = best_i, best_w
-        best_i, best_w = i, w
-        return loads[best_i] + best_w * (loads[best_i + 1] - loads[best_i])
+        if best_i != i and fits[best_i][1] < (1.0 - self.hysteresis) * r:
+            i, w = best_i, fits[best_i][0]
+        return loads[i] + w * (loads[i + 1] - loads[i])
 
 
 class GainSchedule:

@@ -205,9 +205,8 @@ def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_h
                      point_search: tuple[int, int] = (10, 50), row_search: tuple[int, int] = (5, 60),
                      polish_passes: int = 2, polish_evals: int = 40) -> dict:
     """Stage 1: (a) the oracle at every row's load and every half-way load between rows, polished by restarts
-    from the neighbouring loads' optima; (b) per row, the gains
-    with the smallest worst ratio to those oracles over the row's cell (``oracle.robust_gains``): the load
-    estimate may be anywhere in the cell. Jobs in parallel; rows are independent. ``point_search`` and
+    from the neighbouring loads' optima; (b) per row, the gains with the smallest worst ratio to those oracles
+    over the row's cell (``oracle.robust_gains``): the load estimate may be anywhere in the cell. Jobs in parallel; rows are independent. ``point_search`` and
     ``row_search`` are (grid points per axis, Nelder-Mead evaluations) of the two searches.
     Returns (the row results, frequency-major; the schedule as ``ScheduleConfig`` fields)."""
     fix = (base["stage"], base["controller"]["limits"], base["loop"], base["hal"]["sil"]["compute_delay_samples"])
