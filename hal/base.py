@@ -6,6 +6,15 @@
 Any other transition raises ``LifecycleError``. ``read()`` / ``write()`` are the per-tick cycle
 (RT path) and are legal only while ACTIVE.
 
+Capabilities: a driver declares what it can do beyond read/write in ``capabilities`` (a frozenset of the
+``CAP_*`` names below), and the service asks for a capability by name, never by probing attributes or
+branching on the driver's name. The optional methods (``set_load``, ``applied_drive_v``, ``true_load_g``)
+raise ``CapabilityError`` unless the capability is declared.
+
+Axes: ``axes`` names the SISO channels a driver serves (``("y",)``: one axis). ``read``/``write`` act on the
+first; a multi-axis driver adds ``read_axes(out)`` / ``write_axes(us)`` over all of them in one call, and
+the cycle runs one controller per axis (see DEVELOPERS.md).
+
 Units: ``read()`` returns the measured displacement in micrometres; ``write(u_v)`` takes the drive voltage at
 the piezo (amplifier output) in volts. Drivers saturate ``u_v`` to their range and count saturations;
 a non-finite ``u_v`` raises ``ValueError`` and nothing is sent.
@@ -18,6 +27,19 @@ import enum
 
 class LifecycleError(RuntimeError):
     pass
+
+
+class CapabilityError(RuntimeError):
+    """A driver was asked for something it does not declare in ``capabilities``."""
+
+
+#: the load of the (emulated) stage can be changed live: ``set_load(load_g)``
+CAP_SETTABLE_LOAD = "settable_load"
+#: the drive being applied over the present sample can be read back: ``applied_drive_v()``
+CAP_APPLIED_DRIVE = "applied_drive"
+#: the stage's actual load is known (an emulator): ``true_load_g()``
+CAP_TRUE_LOAD = "true_load"
+CAPABILITIES = (CAP_SETTABLE_LOAD, CAP_APPLIED_DRIVE, CAP_TRUE_LOAD)
 
 
 class State(enum.Enum):
@@ -41,6 +63,10 @@ class HardwareInterface:
 
     #: True when ``write()`` advances the (emulated) plant by exactly one sample per call.
     lockstep: bool = False
+    #: what the driver can do beyond read/write (``CAP_*``); set per instance when it depends on the board
+    capabilities: frozenset[str] = frozenset()
+    #: the SISO channels the driver serves; read()/write() are the first
+    axes: tuple[str, ...] = ("y",)
 
     def __init__(self) -> None:
         self.state = State.UNCONFIGURED
@@ -108,6 +134,24 @@ class HardwareInterface:
     def write(self, u_v: float) -> None:
         raise NotImplementedError
 
+    # optional, by capability --------------------------------------------------------------------------
+    def _refuse(self, cap: str, what: str) -> CapabilityError:
+        return CapabilityError(f"{what}: driver {type(self).__name__} does not have the '{cap}' capability "
+                               f"(it has: {', '.join(sorted(self.capabilities)) or 'none'})")
+
+    def set_load(self, load_g: float) -> None:
+        """CAP_SETTABLE_LOAD: change the emulated stage's load live (between ticks)."""
+        raise self._refuse(CAP_SETTABLE_LOAD, "set_load")
+
+    def applied_drive_v(self) -> float:
+        """CAP_APPLIED_DRIVE: the drive the actuator sees over the present sample, V."""
+        raise self._refuse(CAP_APPLIED_DRIVE, "applied_drive_v")
+
+    def true_load_g(self) -> float:
+        """CAP_TRUE_LOAD: the stage's actual load, g."""
+        raise self._refuse(CAP_TRUE_LOAD, "true_load_g")
+
     # introspection --------------------------------------------------------------------------------------
     def info(self) -> dict:
-        return {"driver": type(self).__name__, "state": self.state.value}
+        return {"driver": type(self).__name__, "state": self.state.value,
+                "capabilities": sorted(self.capabilities)}

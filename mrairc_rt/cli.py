@@ -52,8 +52,8 @@ def _load_step(s: str) -> tuple[float, float]:
 
 # ---- design ---------------------------------------------------------------------------------------------------
 def cmd_design(args) -> int:
-    from mrairc_rt.build import build_design
-    from mrairc_rt.design import paper_discrepancies
+    from mrairc_rt.wiring import build_design
+    from mrairc_rt.control.design import paper_discrepancies
 
     cfg = load_config(args.config)
     des = build_design(cfg)
@@ -78,7 +78,7 @@ def cmd_design(args) -> int:
 
 # ---- presets ----------------------------------------------------------------------------------------------------
 def cmd_presets(args) -> int:
-    from hal.models import measure_peak
+    from mrairc_rt.plant.models import measure_peak
 
     cfg = load_config(args.config)
     loads = cfg.stage.preset_loads() if args.load_g is None else [args.load_g]
@@ -100,7 +100,7 @@ def cmd_presets(args) -> int:
 
 # ---- simulate ---------------------------------------------------------------------------------------------------
 def _scenario_args(p: argparse.ArgumentParser) -> None:
-    from mrairc_rt.sim import CONTROLLERS  # noqa: PLC0415
+    from mrairc_rt.study.sim import CONTROLLERS  # noqa: PLC0415
 
     p.add_argument("--controller", choices=CONTROLLERS, default="mrairc",
                    help="mrairc = the configured adaptive law (default MMST); mrairc-mit = the MIT-rule law with "
@@ -125,7 +125,7 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from mrairc_rt.sim import Scenario, simulate
+    from mrairc_rt.study.sim import Scenario, simulate
 
     cfg = load_config(args.config)
     sc = Scenario(controller=args.controller, load_g=args.load_g, freq_hz=args.freq_hz,
@@ -146,8 +146,8 @@ def cmd_simulate(args) -> int:
 
 # ---- oracle -----------------------------------------------------------------------------------------------------
 def cmd_oracle(args) -> int:
-    from mrairc_rt.oracle import oracle, schedule_seeds
-    from mrairc_rt.sim import Scenario
+    from mrairc_rt.study.oracle import oracle, schedule_seeds
+    from mrairc_rt.study.sim import Scenario
 
     cfg = load_config(args.config)
     sc = Scenario(controller="irc", load_g=args.load_g, freq_hz=args.freq_hz, amplitude_um=args.amplitude_um,
@@ -161,7 +161,7 @@ def cmd_oracle(args) -> int:
 
 # ---- reproduce --------------------------------------------------------------------------------------------------
 def cmd_reproduce(args) -> int:
-    from mrairc_rt.reproduce import DOCS_RESULTS, print_table, reproduce, to_markdown
+    from mrairc_rt.study.reproduce import DOCS_RESULTS, print_table, reproduce, to_markdown
 
     cfg = load_config(args.config)
     res = reproduce(cfg, quiet=args.quiet, with_oracle=args.oracle)
@@ -170,7 +170,7 @@ def cmd_reproduce(args) -> int:
         DOCS_RESULTS.write_text(to_markdown(res))
         sys.stderr.write(f"[reproduce] table written to {DOCS_RESULTS}\n")
     if args.plots:
-        from mrairc_rt.plots import write_plots
+        from mrairc_rt.study.plots import write_plots
 
         for path in write_plots(cfg, res, args.plots):
             sys.stderr.write(f"[reproduce] wrote {path}\n")
@@ -183,7 +183,7 @@ def cmd_reproduce(args) -> int:
 
 # ---- bench ------------------------------------------------------------------------------------------------------
 def cmd_bench_sim(args) -> int:
-    from mrairc_rt.bench_sim import bench_sim
+    from mrairc_rt.study.bench_sim import bench_sim
 
     out = bench_sim(load_config(args.config), repeats=args.repeats, ticks=args.ticks,
                     with_reproduce=not args.no_reproduce)
@@ -240,11 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ticks", type=int, default=20000)
     p.add_argument("--no-reproduce", action="store_true")
     p.set_defaults(fn=cmd_bench_sim)
-    for name, module, help_, parent in (("loop", "mrairc_rt.bench_loop", "the 10 kHz loop vs cyclictest", bsub),
-                                        ("tune", "mrairc_rt.tune", "choose the adaptation's free parameters by "
+    for name, module, help_, parent in (("loop", "mrairc_rt.study.bench_loop", "the 10 kHz loop vs cyclictest", bsub),
+                                        ("tune", "mrairc_rt.study.tune", "choose the adaptation's free parameters by "
                                                                    "search over envelope scenarios", sub),
-                                        ("daemon", "mrairc_rt.daemon", "the 10 kHz controller daemon", sub),
-                                        ("record", "mrairc_rt.recorder", "record the telemetry stream", sub)):
+                                        ("daemon", "mrairc_rt.service.daemon", "the 10 kHz controller daemon", sub),
+                                        ("record", "mrairc_rt.clients.recorder", "record the telemetry stream", sub)):
         p = parent.add_parser(name, help=help_)
         try:
             importlib.import_module(module).add_arguments(p)

@@ -10,12 +10,13 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
+from hal import registry as hal_registry
 from hal.converters import ChainSpec
-from hal.models import EQ1, SecondOrderModel
-from hal.presets import MAX_LOAD_G, LoadRule
-from hal.stage import BoucWen, ExtraMode
+from mrairc_rt.control import laws as law_registry
+from mrairc_rt.plant.family import MAX_LOAD_G, LoadRule
+from mrairc_rt.plant.models import EQ1, SecondOrderModel
 
 #: environment variable naming the configs directory (overrides the lookup below)
 CONFIG_DIR_ENV = "MRAIRC_CONFIG_DIR"
@@ -53,6 +54,14 @@ DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _with_sections(base: type[BaseModel], name: str, sections: dict[str, type[BaseModel]], doc: str):
+    """``base`` plus one field per plugin (driver, law) that brings its own settings model: the plugin's section,
+    defaulting to the plugin's defaults. The registries are read here, at import, so ``extra="forbid"`` holds
+    and errors point at the field (``hal.sil.load_g``)."""
+    return create_model(name, __base__=base, __doc__=doc, __module__=__name__,
+                        **{k: (m, Field(default_factory=m)) for k, m in sections.items()})
 
 
 class ModelSpec(Strict):
@@ -141,48 +150,35 @@ class ChainConfig(Strict):
         return ChainSpec(**self.model_dump())
 
 
-class HysteresisConfig(Strict):
-    alpha: float = Field(0.25, ge=0, le=1)
-    beta: float = Field(0.02, ge=0)
-    gamma: float = 0.005
-
-
-class ExtraModeConfig(Strict):
-    freq_hz: float = Field(gt=0, le=4999)
-    xi: float = Field(0.02, gt=0, lt=1)
-    dc_gain: float = Field(0.02, gt=0)
-
-
-class SilConfig(Strict):
-    timing: Literal["lockstep", "wallclock"] = "lockstep"
-    load_g: float = Field(0.0, ge=0, le=MAX_LOAD_G)
-    quantize: bool = False
-    noise_nm_rms: float = Field(0.0, ge=0, le=1000)
-    seed: int = 0
-    compute_delay_samples: Literal[0, 1] = 1
-    initial_u_v: float = 0.0
-    hysteresis: HysteresisConfig | None = None
-    extra_modes: tuple[ExtraModeConfig, ...] = ()
-
-
-class DspaceConfig(Strict):
-    """dSPACE MicroLabBox-style driver stub (see hal/dspace.py)."""
-
-    board: Literal["emulated", "microlabbox"] = "emulated"
-    dac_channel: int = Field(1, ge=1, le=16)
-    adc_channel: int = Field(1, ge=1, le=24)
-
-
-class HalConfig(Strict):
-    driver: Literal["sil", "dspace"] = "sil"
+class _HalBase(Strict):
+    driver: str = "sil"
     safe_u_v: float = 0.0
     chain: ChainConfig = ChainConfig()
-    sil: SilConfig = SilConfig()
-    dspace: DspaceConfig = DspaceConfig()
+
+    @field_validator("driver")
+    @classmethod
+    def _known_driver(cls, v: str) -> str:
+        hal_registry.get(v)  # raises, naming the known drivers
+        return v
+
+    def sections(self) -> dict:
+        """Every driver's validated settings, by driver name."""
+        return {name: getattr(self, name) for name in hal_registry.drivers()}
+
+    @property
+    def settings(self):
+        """The selected driver's settings (its ``hal.<driver>`` section)."""
+        return getattr(self, self.driver)
+
+
+HalConfig = _with_sections(_HalBase, "HalConfig", {k: v.settings for k, v in hal_registry.drivers().items()},
+                           """``hal``: the driver (by name, from ``hal.registry``), the safe output, the converter
+    chain, and one section per registered driver (``hal.sil``, ``hal.dspace``, ...), each that driver's own
+    settings model.""")
 
 
 class AdaptationConfig(Strict):
-    law: Literal["paper", "normalized", "mmst"] = "mmst"
+    law: str = "mmst"  # a name in control.laws.LAWS (mmst, normalized, paper)
     gamma_d: float = -8.4e9
     gamma_t: float = -1.2e9
     # normalisation scales: the RMS of s_d, s_t for a 2 um / 10 Hz raster on the nominal loop (measured);
@@ -191,80 +187,10 @@ class AdaptationConfig(Strict):
     rho_t: float = Field(5.6e-4, gt=0)
     freeze_when_saturated: bool = True
 
-
-class ScheduleConfig(Strict):
-    """Gains (kd, kt) over (load, scan frequency): written by ``mrairc-rt tune``."""
-
-    loads_g: tuple[float, ...]
-    freqs_hz: tuple[float, ...]
-    kd: tuple[tuple[float, ...], ...]
-    kt: tuple[tuple[float, ...], ...]
-    # information only: each row's worst RMS ratio to the oracle over its cell of loads
-    worst_ratio: tuple[tuple[float, ...], ...] | None = None
-    note: str = ""
-
     @model_validator(mode="after")
-    def _shape(self) -> "ScheduleConfig":
-        if list(self.loads_g) != sorted(set(self.loads_g)) or list(self.freqs_hz) != sorted(set(self.freqs_hz)):
-            raise ValueError("loads_g and freqs_hz must be strictly increasing")
-        if any(f <= 0 for f in self.freqs_hz) or any(g < 0 for g in self.loads_g):
-            raise ValueError("freqs_hz must be > 0 and loads_g >= 0")
-        for name in ("kd", "kt"):
-            tab = getattr(self, name)
-            if len(tab) != len(self.loads_g) or any(len(r) != len(self.freqs_hz) for r in tab):
-                raise ValueError(f"{name} must be a len(loads_g) x len(freqs_hz) table")
-            if any(not (v > 0 and math.isfinite(v)) for r in tab for v in r):
-                raise ValueError(f"{name} entries must be finite and > 0")
+    def _known(self) -> "AdaptationConfig":
+        law_registry.get(self.law)  # raises, naming the known laws
         return self
-
-
-class MmstConfig(Strict):
-    """Multiple models, switching and tuning (law: mmst): see controllers.Mmst and docs/method.md."""
-
-    # dense where the dynamics change fastest with load (light loads), sparse where they hardly change; a model
-    # at 1000 g, where the load rule has a kink (the damping is held above it): the estimate interpolates
-    # responses linearly between neighbouring models, which is exact only if the family is smooth between them
-    bank_loads_g: tuple[float, ...] = (0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 700.0,
-                                       800.0, 900.0, 1000.0, 1100.0, 1300.0, 1500.0)
-    # tau_s, gain_slew_s, hysteresis, prefilter_hz: chosen by `mrairc-rt tune` (seed 0, 55 scenarios;
-    # configs/tuned.yaml)
-    tau_s: float = Field(0.1, gt=0, le=10)
-    decide_every: int = Field(50, ge=1, le=100000)
-    gain_slew_s: float = Field(0.01, ge=0, le=10)
-    hysteresis: float = Field(0.05, ge=0, lt=1)
-    spread_floor_um2: float = Field(1e-8, ge=0)
-    # band-pass (Butterworth, 2nd order each side) on u and y before the models are compared: keeps out DC-gain
-    # mismatch (creep, hysteresis offsets, an extra mode's static gain) and unmodelled high modes. None = off
-    prefilter_hz: tuple[float, float] | None = (10.0, 300.0)  # chosen by `mrairc-rt tune` against (5, 300)
-    rel_spread: float = Field(0.05, ge=0, le=10)  # models are told apart only if J spreads by this fraction
-    schedule: ScheduleConfig | None = None  # inline; else read from schedule_file
-    schedule_file: str = "schedule.yaml"  # relative to the configs/ directory unless absolute
-
-    @model_validator(mode="after")
-    def _bank(self) -> "MmstConfig":
-        if self.prefilter_hz is not None and not 0 < self.prefilter_hz[0] < self.prefilter_hz[1]:
-            raise ValueError("prefilter_hz must be [low, high] with 0 < low < high")
-        if len(self.bank_loads_g) < 2 or list(self.bank_loads_g) != sorted(set(self.bank_loads_g)):
-            raise ValueError("bank_loads_g needs at least two strictly increasing loads")
-        if any(not 0 <= g <= MAX_LOAD_G for g in self.bank_loads_g):
-            raise ValueError(f"bank_loads_g must lie in [0, {MAX_LOAD_G:g}]")
-        return self
-
-    def load_schedule(self) -> ScheduleConfig:
-        if self.schedule is not None:
-            return self.schedule
-        p = Path(self.schedule_file)
-        p = p if p.is_absolute() else config_dir() / p
-        if not p.exists():
-            raise FileNotFoundError(f"gain schedule not found: {p} (write one with `mrairc-rt tune`; a relative "
-                                    f"controller.mmst.schedule_file is looked up in the configs directory, "
-                                    f"${CONFIG_DIR_ENV} if set)")
-        data = yaml.safe_load(p.read_text()) or {}
-        if isinstance(data, dict) and "controller" in data:  # a config overlay (as configs/schedule.yaml)
-            data = data["controller"].get("mmst", {})
-        if not isinstance(data, dict) or "schedule" not in data:
-            raise ValueError(f"{p}: no schedule (expected controller.mmst.schedule)")
-        return ScheduleConfig.model_validate(data["schedule"])
 
 
 class SafeSetConfig(Strict):
@@ -288,7 +214,7 @@ class LimitsConfig(Strict):
         return self
 
 
-class ControllerConfig(Strict):
+class _ControllerBase(Strict):
     initial: Literal["irc", "mrairc"] = "mrairc"
     nominal: ModelSpec = ModelSpec(b0=1.198e6, a1=110.0, a0=1.673e6)  # the design model (Eq. 1)
     d: float | None = Field(None, lt=0)  # None = Eq. 3
@@ -297,8 +223,17 @@ class ControllerConfig(Strict):
     reference_discretisation: Literal["loop", "zoh", "tustin"] = "loop"
     m_track_a0: float | None = Field(None, gt=0)  # e.g. 3.847e11 to use Eq. 18's printed constant
     adaptation: AdaptationConfig = AdaptationConfig()
-    mmst: MmstConfig = MmstConfig()
     limits: LimitsConfig = LimitsConfig()
+
+    def law_sections(self) -> dict:
+        """The validated settings of every law that has a section, by section name."""
+        return {s.section: getattr(self, s.section) for s in law_registry.LAWS.values() if s.section}
+
+
+ControllerConfig = _with_sections(
+    _ControllerBase, "ControllerConfig", {s.section: s.settings for s in law_registry.LAWS.values() if s.section},
+    """``controller``: the design, the adaptive law and its parameters, the limits; plus one section per law that
+    brings its own settings (``controller.mmst``), that law's settings model.""")
 
 
 class LoopConfig(Strict):
@@ -309,6 +244,10 @@ class LoopConfig(Strict):
     lock_memory: bool = True
     cpu_dma_latency: bool = True
     ramp_to_safe_s: float = Field(0.2, ge=0, le=10)
+    #: samples between the measurement and the drive taking effect (1: the DAC updates once the computation is
+    #: done, as on a real ADC -> compute -> DAC loop). The design, the safe set and the bank use it; the SIL
+    #: emulates it.
+    compute_delay_samples: Literal[0, 1] = 1
     y_fault_min_um: float = -5.0
     y_fault_max_um: float = 105.0
 

@@ -20,7 +20,7 @@ after the approach ramp, so the raster starts at ``hold_s``. Telemetry arrives i
 the change between the last sample it had seen when it sent ``set_load`` and the daemon's sequence number
 right after the reply (``steps`` in the JSON), and the figure marks the bracket.
 
-Tracking error (Eqs. 21-22, ``mrairc_rt.metrics.scan_metrics``) is computed from the received samples over
+Tracking error (Eqs. 21-22, ``mrairc_rt.control.metrics.scan_metrics``) is computed from the received samples over
 each interval separately: "before" = the raster samples before the first step, "after" = from ``--settle-s``
 after the step to the step back (or the end of the scan). ``kd_before``/``kt_before`` are the gains at the
 last sample before the step, ``kd_after``/``kt_after`` at the last sample of the "after" interval. The error
@@ -31,7 +31,7 @@ The daemon's load and controller are put back as they were when the script ends 
 "max_before_um", "rms_after_um", "max_after_um", "kd_before", "kd_after", "kt_before", "kt_after", "samples",
 "gaps", "missing", "steps", "k_star_before", "k_star_after", "finished", ...}}}.
 Exit status: 0 done, 1 a scan aborted / incomplete, 2 daemon unreachable, command refused (e.g. set_load
-on a non-SIL driver) or bad arguments.
+on a driver without a settable load) or bad arguments.
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ from pathlib import Path
 import numpy as np
 
 from mrairc_rt import protocol as proto
-from mrairc_rt.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
+from mrairc_rt.clients.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
                               DaemonTimeout, TelemetrySubscriber)
-from mrairc_rt.metrics import scan_metrics
+from mrairc_rt.control.metrics import scan_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTROLLERS = ("irc", "mrairc")
@@ -104,20 +104,21 @@ def _f(x):
 
 
 # ---- one run ----------------------------------------------------------------------------------------------------
-def _set_load(c: Client, load_g: float, driver: str) -> dict:
+def _set_load(c: Client, load_g: float, hal: dict) -> dict:
     try:
         return c.set_load(load_g)
     except DaemonTimeout:
         raise
     except DaemonError as e:
-        hint = "" if driver == "sil" else (f"\na load step needs the SIL stage (hal.driver: sil); this daemon "
-                                            f"runs driver {driver!r}")
+        hint = "" if "settable_load" in hal.get("capabilities", ()) else (
+            f"\na load step needs a driver with a settable load (the SIL stage, an emulated board); this daemon "
+            f"runs driver {hal.get('driver', '?')!r}")
         raise LoadStepError(f"the daemon refused set_load(load_g={load_g:g}): {e}{hint}") from e
 
 
-def run_one(c: Client, sub: TelemetrySubscriber, ctrl: str, a: argparse.Namespace, driver: str) -> dict:
+def run_one(c: Client, sub: TelemetrySubscriber, ctrl: str, a: argparse.Namespace, hal: dict) -> dict:
     """One scan with the load step(s) for controller ``ctrl``: the scan's samples and what was sent when."""
-    _set_load(c, a.from_g, driver)
+    _set_load(c, a.from_g, hal)
     c.set_controller(ctrl)
     if a.adapt_reset and ctrl == "mrairc":
         c.adapt("reset")
@@ -168,7 +169,7 @@ def run_one(c: Client, sub: TelemetrySubscriber, ctrl: str, a: argparse.Namespac
             last_seq = int(msg["seq0"] + idx[-1])
             while pending and (last_seq - seq_hold) * ts >= pending[0][0]:
                 at_s, load = pending.pop(0)
-                _set_load(c, load, driver)
+                _set_load(c, load, hal)
                 st = c.status()  # seq = next sample the daemon will produce: the new load is in effect by then
                 steps.append({"at_s": at_s, "load_g": load, "sent_after_seq": last_seq, "applied_by_seq": int(st["seq"]),
                               "sent_after_s": (last_seq - seq_hold) * ts,
@@ -367,10 +368,10 @@ def main(argv=None) -> int:
             except DaemonTimeout as e:
                 raise LoadStepError(f"no daemon answers on {a.command_endpoint} ({e}); start one with "
                                     f"`mrairc-rt daemon` or pass --command-endpoint") from e
-            driver = st0.get("driver", "?")
+            hal = st0.get("hal", {})
             try:
                 for ctrl in a.controllers:
-                    runs.append(run_one(c, sub, ctrl, a, driver))
+                    runs.append(run_one(c, sub, ctrl, a, hal))
             finally:
                 if not a.no_restore and st0.get("state") == "run":
                     try:

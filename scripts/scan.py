@@ -5,7 +5,7 @@
                     [--load-g 1000] [--json] [--command-endpoint URL] [--telemetry-endpoint URL]
 
 Sets the controller and the (SIL) load first when given, starts the scan, collects the scan's telemetry
-and computes MAX and RMS with mrairc_rt.metrics from what it received (the daemon's own figures, from
+and computes MAX and RMS with mrairc_rt.control.metrics from what it received (the daemon's own figures, from
 its scan_finished event, are printed alongside). --json prints one object:
 {"max_um", "rms_um", "samples", "gaps", "controller", "load_g", ..., "daemon": {...}}.
 Exit status: 0 done, 1 scan aborted / incomplete, 2 daemon error or timeout.
@@ -18,7 +18,7 @@ import json
 import math
 import sys
 
-from mrairc_rt.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
+from mrairc_rt.clients.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
                               TelemetrySubscriber, run_scan)
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from mrairc_rt.client import Client, TelemetrySubscriber
+from mrairc_rt.clients.client import Client, TelemetrySubscriber
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = ROOT / "configs" / "default.yaml"
@@ -95,7 +95,7 @@ def start_daemon(tmp_path: Path, *settings: str, config: Path = DEFAULT_CONFIG,
     cmd_ep = f"tcp://127.0.0.1:{free_port()}"
     tel_ep = f"tcp://127.0.0.1:{free_port()}"
     err = tmp_path / f"daemon-{time.monotonic_ns()}.stderr"
-    argv = [sys.executable, "-m", "mrairc_rt.daemon", "--config", str(config), "--command-endpoint", cmd_ep,
+    argv = [sys.executable, "-m", "mrairc_rt.service.daemon", "--config", str(config), "--command-endpoint", cmd_ep,
             "--telemetry-endpoint", tel_ep]
     for s in settings:
         argv += ["--set", s]

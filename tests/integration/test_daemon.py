@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from mrairc_rt import protocol as proto
-from mrairc_rt.client import Client, DaemonError, DaemonTimeout, run_scan
-from mrairc_rt.recorder import read_recording
+from mrairc_rt.clients.client import Client, DaemonError, DaemonTimeout, run_scan
+from mrairc_rt.clients.recorder import read_recording
 
 
 pytestmark = pytest.mark.integration
@@ -255,16 +255,21 @@ def test_oversize_message_is_dropped_and_the_daemon_lives_on(daemon):
     assert snapshot(c) == before
 
 
-def test_non_sil_driver_refuses_set_load(make_daemon):
+def test_set_load_on_the_emulated_dspace_board(make_daemon):
+    # the emulated board declares the settable_load capability: set_load works there as on the SIL (it was
+    # refused because the protocol checked the driver's name), and a scan runs at the new load
     d = make_daemon(config=ROOT / "configs" / "dspace-emulated.yaml")
-    c = d.client()
+    c, sub = d.client(), d.subscriber()
     st = c.wait_ready()
-    assert st["driver"] == "dspace"
-    c.set_controller("irc")  # fixed gains (the MMST law keeps moving kd, kt with its load estimate)
-    before = snapshot(c)
-    r = c.call_raw(proto.encode_request("set_load", load_g=100.0))
-    assert r["ok"] is False and "SIL" in r["error"]
-    assert snapshot(c) == before
+    assert st["driver"] == "dspace" and st["load_g"] == 1000.0
+    assert "settable_load" in st["hal"]["capabilities"]
+    r = c.set_load(200.0)
+    assert r["load_g"] == 200.0
+    st = c.status()
+    assert st["load_g"] == 200.0 and st["hal"]["board_info"]["load_g"] == 200.0
+    c.set_controller("irc")
+    rec = run_scan(c, sub, **SCAN)
+    assert rec.finished and rec.event["load_g"] == 200.0
 
 
 def test_fault_holds_safe_output_until_reset(make_daemon):
@@ -339,7 +344,7 @@ def test_scan_script_json(daemon):
 
 def test_recorder_writes_a_readable_stream_even_when_killed(daemon, tmp_path):
     out = tmp_path / "tel.rec"
-    p = subprocess.Popen([sys.executable, "-m", "mrairc_rt.recorder", "--out", str(out), "--quiet",
+    p = subprocess.Popen([sys.executable, "-m", "mrairc_rt.clients.recorder", "--out", str(out), "--quiet",
                           "--telemetry-endpoint", daemon.telemetry_endpoint], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
@@ -357,7 +362,7 @@ def test_recorder_writes_a_readable_stream_even_when_killed(daemon, tmp_path):
     assert np.all(np.diff(r["seq"]) == 1) and len(r["y"]) == info["samples"]
     # a clean run (SIGTERM) reports its summary as JSON
     out2 = tmp_path / "tel2.rec"
-    p = subprocess.run([sys.executable, "-m", "mrairc_rt.recorder", "--out", str(out2), "--quiet", "--seconds",
+    p = subprocess.run([sys.executable, "-m", "mrairc_rt.clients.recorder", "--out", str(out2), "--quiet", "--seconds",
                         "1.0", "--telemetry-endpoint", daemon.telemetry_endpoint], capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 0, p.stderr

@@ -62,12 +62,14 @@ def test_load_step_json_and_figure(daemon, tmp_path):
     assert daemon.client().status()["load_g"] == 0.0
 
 
-def test_load_step_refused_on_a_non_sil_driver(make_daemon, tmp_path):
+def test_load_step_refused_set_load_exits_2(make_daemon, tmp_path):
+    # the daemon refuses a load outside the envelope mid-scan: the script stops the scan, says why, exits 2
     d = make_daemon(config=ROOT / "configs" / "dspace-emulated.yaml")
     d.client().wait_ready()
     png = tmp_path / "x.png"
-    out = run_script(d, "--periods", "12", "--step-at-s", "0.5", "--out", str(png))
+    out = run_script(d, "--periods", "12", "--step-at-s", "0.5", "--to-g", "1600", "--out", str(png))
     assert out.returncode == 2, (out.stdout, out.stderr)
-    assert "refused set_load" in out.stderr and "dspace" in out.stderr, out.stderr
+    assert "refused set_load" in out.stderr and "1600" in out.stderr, out.stderr
     assert "Traceback" not in out.stderr
     assert not png.exists()
+    assert d.client().status()["scan"] is None

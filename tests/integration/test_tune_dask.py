@@ -4,7 +4,7 @@ result for the same seed."""
 import pytest
 
 from mrairc_rt.config import load_config
-from mrairc_rt.tune import tune
+from mrairc_rt.study.tune import tune
 
 distributed = pytest.importorskip("dask.distributed")
 

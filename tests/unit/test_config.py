@@ -10,7 +10,7 @@ import numpy as np
 import pydantic
 import pytest
 
-from mrairc_rt.build import build, build_hal
+from mrairc_rt.wiring import build, build_hal
 from mrairc_rt.config import CONFIG_DIR, Config, ModelSpec, StageConfig, load_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -27,7 +27,7 @@ def test_every_config_loads_and_builds(path):
     cfg = load_config(path)
     assert isinstance(cfg, Config)
     if cfg.hal.driver == "dspace" and not (REPO / "hal" / "dspace.py").exists():
-        pytest.importorskip("hal.dspace")
+        pytest.importorskip("hal.drivers.dspace")
     b = build(cfg)
     assert b.discrete.ts_s == pytest.approx(1.0 / cfg.loop.rate_hz)
     assert b.design.kt == cfg.controller.kt
@@ -208,7 +208,7 @@ def test_load_rule_peak_below_dc_gain_is_rejected_at_load_time(tmp_path):
 
 
 def test_a_boolean_is_not_a_load():
-    from hal.presets import check_load_g
+    from mrairc_rt.plant.family import check_load_g
 
     with pytest.raises(ValueError, match="load_g"):
         check_load_g(True)

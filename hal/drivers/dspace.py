@@ -1,0 +1,340 @@
+"""dSPACE MicroLabBox-style DAC/ADC driver stub, over a *board transport*.
+
+The driver (``DspaceDriver``) is a ``HardwareInterface`` that does all unit conversion itself with the
+shared ``ConverterChain`` (16-bit codes, 0-10 V DAC behind an amplifier of gain 10, 0-100 um sensor over a
+0-10 V ADC, all from the chain spec) and talks to a board only in integer codes on numbered channels:
+
+    write(u_v): clamp (counted) -> u_v_to_dac_code -> board.write_dac_code(dac_channel, code)
+    read():     board.read_adc_code(adc_channel) -> adc_code_to_y_um  (a code at 0 or full scale is counted
+                as an ADC saturation: the sensor is clipping, or sits exactly on a rail)
+
+Boards (``BoardTransport``):
+
+* ``EmulatedBoard`` ("emulated"): wired to a ``hal.drivers.sil.SilStage`` so the whole driver code path runs without
+  hardware. The board converts DAC code -> volts -> stage and stage y -> ADC code, so it quantises
+  inherently (the stage's own ``quantize`` is forced off). In lockstep timing each DAC write advances the
+  plant one sample (with the stage's compute delay). It passes ``set_load`` through.
+* ``MicroLabBoxBoard`` ("microlabbox"): the real board. This stub has no real transport: ``open()`` (hence
+  ``configure()``) always fails with a message saying what to install, or to use ``board: emulated``.
+
+Lifecycle: configure opens the board, activate/deactivate start/stop its I/O, close closes it,
+``safe_state()`` writes the safe value's code at once (``hold_dac_code``: out of the tick cycle).
+
+RT path: ``DspaceDriver.read``/``write`` and the boards' ``read_adc_code``/``write_dac_code`` (ints and
+floats only: no logging, pydantic or numpy). Everything else is configure-time code.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import operator
+import os
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hal.base import CAP_APPLIED_DRIVE, CAP_SETTABLE_LOAD, CAP_TRUE_LOAD, HardwareInterface, LifecycleError
+from hal.converters import ChainSpec, ConverterChain
+from hal.drivers.sil import SilStage
+from hal.registry import DriverSpec, register
+
+#: MicroLabBox analog I/O channel counts (16-bit DAC outputs, 16-bit ADC inputs), numbered from 1.
+N_DAC_CHANNELS = 16
+N_ADC_CHANNELS = 24
+
+#: Python modules whose presence suggests a dSPACE installation (checked, never used: this is a stub).
+DSPACE_MODULES = ("dspace.xil", "rtplib2")
+DSPACE_ENV = "MRAIRC_DSPACE_PLATFORM"
+
+
+class BoardUnavailableError(RuntimeError):
+    """The requested board (or its vendor software) is not available on this machine."""
+
+
+class DspaceSettings(BaseModel):
+    """``hal.dspace``: which board and which channels (the emulated board's stage is ``hal.sil``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    board: Literal["emulated", "microlabbox"] = "emulated"
+    dac_channel: int = Field(1, ge=1, le=N_DAC_CHANNELS)
+    adc_channel: int = Field(1, ge=1, le=N_ADC_CHANNELS)
+
+
+class BoardTransport:
+    """What the driver needs from a board: integer codes on numbered channels.
+
+    ``open``/``close`` bracket the session; ``start``/``stop`` run/stop the board's I/O (activate /
+    deactivate). ``write_dac_code`` is the per-tick DAC update; ``hold_dac_code`` an out-of-cycle one
+    (safe state), the same on real hardware. RT path: ``write_dac_code``, ``read_adc_code``.
+    """
+
+    name = "abstract"
+    lockstep = False
+    #: what the board adds to the driver's capabilities (hal.base.CAP_*)
+    capabilities: frozenset[str] = frozenset()
+
+    def open(self) -> None:
+        raise NotImplementedError
+
+    def start(self) -> None:
+        pass
+
+    def stop(self) -> None:
+        pass
+
+    def write_dac_code(self, channel: int, code: int) -> None:
+        raise NotImplementedError
+
+    def hold_dac_code(self, channel: int, code: int) -> None:
+        self.write_dac_code(channel, code)
+
+    def read_adc_code(self, channel: int) -> int:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def info(self) -> dict:
+        return {"board": self.name}
+
+
+class EmulatedBoard(BoardTransport):
+    """A board wired to a ``SilStage``: DAC ``dac_channel`` drives the amplifier, ADC ``adc_channel``
+    reads the displacement sensor. ``sil_kwargs`` are ``SilStage``'s (timing lockstep by default);
+    ``chain`` and ``quantize`` are set by the board (it is the converter)."""
+
+    name = "emulated"
+
+    capabilities = frozenset({CAP_SETTABLE_LOAD, CAP_APPLIED_DRIVE, CAP_TRUE_LOAD})
+
+    def __init__(self, chain: ChainSpec, dac_channel: int, adc_channel: int, ts_s: float, plant,
+                 sil_kwargs: dict | None = None) -> None:
+        kw = dict(sil_kwargs or {})
+        kw["chain"] = chain
+        kw["quantize"] = False  # the board quantises: it only sees codes
+        kw.setdefault("timing", "lockstep")
+        self.sil = SilStage(plant, ts_s, **kw)
+        self.lockstep = self.sil.lockstep
+        self._chain = ConverterChain(chain)  # the board's own converters (their counters are not the driver's)
+        self.dac_channel = dac_channel
+        self.adc_channel = adc_channel
+        self.is_open = False
+        self.dac_writes = 0
+        self.adc_reads = 0
+        self.last_dac_code: int | None = None
+
+    def open(self) -> None:
+        self.sil.configure()  # settles the plant at initial_u_v
+        self.is_open = True
+
+    def start(self) -> None:
+        self.sil.activate()
+
+    def stop(self) -> None:
+        self.sil.deactivate()
+
+    def close(self) -> None:
+        if self.sil.active:
+            self.sil.deactivate()
+        self.sil.close()
+        self.is_open = False
+
+    # ---- RT path -----------------------------------------------------------------------------------
+    def write_dac_code(self, channel: int, code: int) -> None:
+        """RT path: set the DAC and (lockstep) advance the plant one sample."""
+        if channel != self.dac_channel:
+            raise ValueError(f"DAC channel {channel} is not wired (the amplifier is on {self.dac_channel})")
+        u = self._chain.dac_code_to_u_v(code)  # raises for a code the DAC cannot take
+        self.sil.write(u)
+        self.dac_writes += 1
+        self.last_dac_code = code
+
+    def read_adc_code(self, channel: int) -> int:
+        """RT path: the code the ADC produces for the stage's present displacement (clipped)."""
+        if channel != self.adc_channel:
+            raise ValueError(f"ADC channel {channel} is not wired (the sensor is on {self.adc_channel})")
+        self.adc_reads += 1
+        return self._chain.y_um_to_adc_code(self.sil.read())
+
+    # ---- out of cycle -------------------------------------------------------------------------------
+    def hold_dac_code(self, channel: int, code: int) -> None:
+        """Apply ``code`` at once, without advancing the plant (the safe state)."""
+        if channel != self.dac_channel:
+            raise ValueError(f"DAC channel {channel} is not wired (the amplifier is on {self.dac_channel})")
+        self.sil.safe_u_v = self._chain.dac_code_to_u_v(code)
+        self.sil.safe_state()
+        self.dac_writes += 1
+        self.last_dac_code = code
+
+    def set_load(self, load_g: float) -> None:
+        """Change the emulated stage's load live (position and velocity stay continuous)."""
+        self.sil.set_load(load_g)
+
+    def applied_drive_v(self) -> float:
+        return self.sil.u_applied_v
+
+    def true_load_g(self) -> float:
+        return self.sil.load_g
+
+    def info(self) -> dict:
+        s = self.sil
+        return {"board": self.name, "timing": s.timing, "load_g": s.load_g, "u_applied_v": s.u_applied_v,
+                "periods_advanced": s.periods_advanced, "skipped_periods": s.skipped_periods,
+                "dac_writes": self.dac_writes, "adc_reads": self.adc_reads}
+
+
+class MicroLabBoxBoard(BoardTransport):
+    """The real dSPACE MicroLabBox. Not implemented in this stub: ``open()`` always fails, and says why."""
+
+    name = "microlabbox"
+
+    def __init__(self, dac_channel: int, adc_channel: int) -> None:
+        self.dac_channel = dac_channel
+        self.adc_channel = adc_channel
+
+    @staticmethod
+    def detect() -> list[str]:
+        """What of a dSPACE installation is visible here (importable modules, the platform env var)."""
+        found = []
+        for mod in DSPACE_MODULES:
+            try:
+                if importlib.util.find_spec(mod) is not None:
+                    found.append(f"module {mod}")
+            except (ImportError, ValueError):  # parent package missing, or a broken namespace
+                pass
+        if os.environ.get(DSPACE_ENV):
+            found.append(f"{DSPACE_ENV}={os.environ[DSPACE_ENV]}")
+        return found
+
+    def open(self) -> None:
+        found = self.detect()
+        if not found:
+            raise BoardUnavailableError(
+                "dSPACE board 'microlabbox': no dSPACE installation found on this machine (neither of the "
+                f"Python modules {', '.join(DSPACE_MODULES)} is importable and {DSPACE_ENV} is not set). "
+                "Install dSPACE's Python API (ControlDesk XIL API / RTI-RTLib for the MicroLabBox, "
+                f"e.g. module dspace.xil), load the real-time application on the board and set {DSPACE_ENV} "
+                "to its platform name - or use 'hal: {dspace: {board: emulated}}' to run this driver on "
+                "the emulated board.")
+        raise BoardUnavailableError(
+            f"dSPACE board 'microlabbox': found {', '.join(found)}, but this build has only a driver stub: "
+            "no transport to the real MicroLabBox is implemented (implement a BoardTransport over the XIL "
+            "API in hal/dspace.py) - use 'hal: {dspace: {board: emulated}}' to run on the emulated board.")
+
+    def close(self) -> None:
+        pass  # never opened
+
+
+class DspaceDriver(HardwareInterface):
+    """DAC/ADC driver over a ``BoardTransport`` (see the module docstring)."""
+
+    def __init__(self, board: BoardTransport, chain: ChainSpec = ChainSpec(), *, ts_s: float = 1e-4,
+                 safe_u_v: float = 0.0, dac_channel: int = 1, adc_channel: int = 1) -> None:
+        super().__init__()
+        for name, ch, n in (("dac_channel", dac_channel, N_DAC_CHANNELS), ("adc_channel", adc_channel,
+                                                                             N_ADC_CHANNELS)):
+            if not (isinstance(ch, int) and not isinstance(ch, bool) and 1 <= ch <= n):
+                raise ValueError(f"{name} must be an int in [1, {n}], got {ch!r}")
+        if not ts_s > 0:
+            raise ValueError(f"ts_s must be > 0, got {ts_s!r}")
+        self.board = board
+        self.chain = ConverterChain(chain)
+        self.ts_s = float(ts_s)
+        self.safe_u_v = float(safe_u_v)
+        self._safe_code = self.chain.u_v_to_dac_code(self.safe_u_v)  # raises when outside the drive range
+        self.dac_channel = dac_channel
+        self.adc_channel = adc_channel
+        self.lockstep = bool(board.lockstep)
+        self.capabilities = frozenset(board.capabilities)
+        self.last_dac_code: int | None = None
+        # bound once: one attribute lookup fewer per tick
+        self._write_dac = board.write_dac_code
+        self._read_adc = board.read_adc_code
+
+    # ---- capabilities: the board's ---------------------------------------------------------------------------
+    def set_load(self, load_g: float) -> None:
+        if CAP_SETTABLE_LOAD not in self.capabilities:
+            raise self._refuse(CAP_SETTABLE_LOAD, f"set_load on board '{self.board.name}'")
+        self.board.set_load(load_g)
+
+    def applied_drive_v(self) -> float:
+        if CAP_APPLIED_DRIVE not in self.capabilities:
+            raise self._refuse(CAP_APPLIED_DRIVE, f"applied_drive_v on board '{self.board.name}'")
+        return self.board.applied_drive_v()
+
+    def true_load_g(self) -> float:
+        if CAP_TRUE_LOAD not in self.capabilities:
+            raise self._refuse(CAP_TRUE_LOAD, f"true_load_g on board '{self.board.name}'")
+        return self.board.true_load_g()
+
+    # ---- lifecycle hooks --------------------------------------------------------------------------------
+    def _on_configure(self) -> None:
+        self.board.open()  # may raise BoardUnavailableError: the driver then stays unconfigured
+
+    def _on_activate(self) -> None:
+        self.board.start()
+
+    def _on_deactivate(self) -> None:
+        self.board.stop()
+
+    def _on_close(self) -> None:
+        self.board.close()
+
+    def _on_safe_state(self) -> None:
+        self.board.hold_dac_code(self.dac_channel, self._safe_code)
+        self.last_dac_code = self._safe_code
+
+    # ---- per tick (RT path) ----------------------------------------------------------------------------
+    def read(self) -> float:
+        """RT path: ADC code -> um. A code on a rail counts as an ADC saturation; a code the converter
+        cannot produce raises ``ValueError`` (``TypeError`` for a non-integer)."""
+        if not self.active:
+            raise LifecycleError(f"read() needs state active, is {self.state.value}")
+        code = self._read_adc(self.adc_channel)
+        if type(code) is not int:
+            code = operator.index(code)
+        chain = self.chain
+        y = chain.adc_code_to_y_um(code)  # strict: raises when out of range
+        if code == 0 or code == chain.adc_full_code:
+            chain.adc_saturations += 1
+        return y
+
+    def write(self, u_v: float) -> None:
+        """RT path: non-finite ``u_v`` raises ``ValueError`` with nothing sent; otherwise clamp (counted),
+        convert to the nearest DAC code and send it."""
+        if not self.active:
+            raise LifecycleError(f"write() needs state active, is {self.state.value}")
+        chain = self.chain
+        code = chain.u_v_to_dac_code(chain.clamp_u_v(u_v))
+        self._write_dac(self.dac_channel, code)
+        self.last_dac_code = code
+
+    # ---- introspection -------------------------------------------------------------------------------------
+    def info(self) -> dict:
+        d = super().info()
+        d.update({"board": self.board.name, "lockstep": self.lockstep, "ts_s": self.ts_s,
+                  "channels": {"dac": self.dac_channel, "adc": self.adc_channel},
+                  "dac_saturations": self.chain.dac_saturations, "adc_saturations": self.chain.adc_saturations,
+                  "last_dac_code": self.last_dac_code, "safe_u_v": self.safe_u_v})
+        d["board_info"] = self.board.info()
+        return d
+
+
+def build(settings: DspaceSettings, ctx) -> DspaceDriver:
+    """Registry factory: the emulated board runs the ``hal.sil`` section's stage (``ctx.make_plant()``)."""
+    dac, adc = settings.dac_channel, settings.adc_channel
+    if settings.board == "emulated":
+        if ctx.make_plant is None:
+            raise ValueError("dSPACE board 'emulated' needs an emulated plant (DriverContext.make_plant)")
+        sil = ctx.sections.get("sil")
+        kw = {"compute_delay_samples": ctx.compute_delay_samples, "safe_u_v": ctx.safe_u_v}
+        if sil is not None:
+            kw.update(timing=sil.timing, initial_u_v=sil.initial_u_v)
+        board: BoardTransport = EmulatedBoard(ctx.chain, dac, adc, ctx.ts_s, ctx.make_plant(), kw)
+    else:
+        board = MicroLabBoxBoard(dac, adc)
+    return DspaceDriver(board, ctx.chain, ts_s=ctx.ts_s, safe_u_v=ctx.safe_u_v, dac_channel=dac, adc_channel=adc)
+
+
+SPEC = register(DriverSpec("dspace", DspaceSettings, build, "dSPACE MicroLabBox-style DAC/ADC driver (board: "
+                                                            "emulated, or the real board: a stub)"))

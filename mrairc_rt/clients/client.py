@@ -1,0 +1,286 @@
+"""A small Python client for the daemon's ZeroMQ protocol (docs/protocol.md).
+
+    from mrairc_rt.clients.client import Client, TelemetrySubscriber, run_scan
+
+    with Client("tcp://127.0.0.1:5555") as c, TelemetrySubscriber("tcp://127.0.0.1:5556") as sub:
+        c.set_controller("mrairc")
+        rec = run_scan(c, sub, freq_hz=10, amplitude_um=2, periods=5)
+        print(rec.metrics().rms_um, rec.gaps)
+
+``Client`` methods return the daemon's reply map and raise ``DaemonError`` (with the daemon's message)
+when the reply has ``ok: false``, ``DaemonTimeout`` when no reply arrives in ``timeout`` seconds (the REQ
+socket is then rebuilt, so the client stays usable).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zmq
+
+from mrairc_rt import protocol as proto
+
+DEFAULT_COMMAND_ENDPOINT = "tcp://127.0.0.1:5555"
+DEFAULT_TELEMETRY_ENDPOINT = "tcp://127.0.0.1:5556"
+
+
+class DaemonError(RuntimeError):
+    """The daemon refused a command (``ok: false``); ``str(e)`` is its message."""
+
+    def __init__(self, message: str, cmd: str | None = None, reply: dict | None = None) -> None:
+        super().__init__(message)
+        self.cmd = cmd
+        self.reply = reply or {}
+
+
+class DaemonTimeout(DaemonError, TimeoutError):
+    """No reply within the timeout (daemon down, busy, or the request was dropped as oversize)."""
+
+
+class Client:
+    def __init__(self, command_endpoint: str = DEFAULT_COMMAND_ENDPOINT, timeout: float = 2.0,
+                 context: zmq.Context | None = None) -> None:
+        self.endpoint = command_endpoint
+        self.timeout = float(timeout)
+        self._own_ctx = context is None
+        self.ctx = context or zmq.Context()
+        self._sock: zmq.Socket | None = None
+
+    # ---- plumbing -------------------------------------------------------------------------------------
+    def _socket(self) -> zmq.Socket:
+        if self._sock is None:
+            s = self.ctx.socket(zmq.REQ)
+            s.setsockopt(zmq.LINGER, 0)
+            s.connect(self.endpoint)
+            self._sock = s
+        return self._sock
+
+    def _reset(self) -> None:
+        if self._sock is not None:
+            self._sock.close(0)
+            self._sock = None
+
+    def call_raw(self, payload: bytes | list[bytes], timeout: float | None = None) -> dict:
+        """Send raw frame(s) as one request and return the decoded reply map (no ok-check)."""
+        s = self._socket()
+        frames = [payload] if isinstance(payload, (bytes, bytearray, memoryview)) else list(payload)
+        s.send_multipart(frames)
+        t = self.timeout if timeout is None else timeout
+        if not s.poll(int(t * 1000)):
+            self._reset()
+            raise DaemonTimeout(f"no reply from {self.endpoint} within {t:g} s")
+        return proto.decode_message(s.recv())
+
+    def request(self, cmd: str, timeout: float | None = None, **params) -> dict:
+        params = {k: v for k, v in params.items() if v is not None}
+        reply = self.call_raw(proto.encode_request(cmd, **params), timeout)
+        if not isinstance(reply, dict) or not reply.get("ok"):
+            msg = reply.get("error", repr(reply)) if isinstance(reply, dict) else repr(reply)
+            raise DaemonError(msg, cmd, reply if isinstance(reply, dict) else None)
+        return reply
+
+    def wait_ready(self, timeout: float = 30.0) -> dict:
+        """Poll ``status`` until the daemon answers (e.g. right after starting it)."""
+        t_end = time.monotonic() + timeout
+        while True:
+            try:
+                return self.status(timeout=min(1.0, max(0.05, t_end - time.monotonic())))
+            except DaemonTimeout:
+                if time.monotonic() >= t_end:
+                    raise
+
+    # ---- commands ---------------------------------------------------------------------------------------
+    def status(self, histograms: bool = False, timeout: float | None = None) -> dict:
+        return self.request("status", timeout=timeout, histograms=True if histograms else None)
+
+    def set_controller(self, controller: str) -> dict:
+        return self.request("set_controller", controller=controller)
+
+    def set_gains(self, kd: float | None = None, kt: float | None = None, gamma_d: float | None = None,
+                  gamma_t: float | None = None) -> dict:
+        return self.request("set_gains", kd=kd, kt=kt, gamma_d=gamma_d, gamma_t=gamma_t)
+
+    def adapt(self, mode: str) -> dict:
+        return self.request("adapt", mode=mode)
+
+    def set_setpoint(self, y_um: float, ramp_um_s: float | None = None) -> dict:
+        return self.request("set_setpoint", y_um=y_um, ramp_um_s=ramp_um_s)
+
+    def start_scan(self, freq_hz: float | None = None, amplitude_um: float | None = None,
+                   offset_um: float | None = None, periods: float | None = None, hold_s: float | None = None,
+                   ramp_um_s: float | None = None) -> dict:
+        return self.request("start_scan", freq_hz=freq_hz, amplitude_um=amplitude_um, offset_um=offset_um,
+                            periods=periods, hold_s=hold_s, ramp_um_s=ramp_um_s)
+
+    def stop(self) -> dict:
+        return self.request("stop")
+
+    def set_load(self, load_g: float) -> dict:
+        return self.request("set_load", load_g=load_g)
+
+    def reset_fault(self) -> dict:
+        return self.request("reset_fault")
+
+    def reset_stats(self) -> dict:
+        return self.request("reset_stats")
+
+    def shutdown(self) -> dict:
+        return self.request("shutdown")
+
+    def close(self) -> None:
+        self._reset()
+        if self._own_ctx:
+            self.ctx.term()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class TelemetrySubscriber:
+    """SUB socket on the daemon's PUB endpoint. ``recv()`` returns (topic, message); telemetry blocks are
+    checked for sequence gaps (``gaps`` = number of holes, ``missing`` = samples lost in them)."""
+
+    def __init__(self, endpoint: str = DEFAULT_TELEMETRY_ENDPOINT,
+                 topics: tuple[bytes, ...] = proto.TOPICS, context: zmq.Context | None = None,
+                 rcvhwm: int = 200000) -> None:
+        self.endpoint = endpoint
+        self._own_ctx = context is None
+        self.ctx = context or zmq.Context()
+        s = self.ctx.socket(zmq.SUB)
+        s.setsockopt(zmq.LINGER, 0)
+        s.setsockopt(zmq.RCVHWM, rcvhwm)
+        for t in topics:
+            s.setsockopt(zmq.SUBSCRIBE, t)
+        s.connect(endpoint)
+        self.sock = s
+        self.seq = proto.SeqTracker()
+        self.events: list[dict] = []
+        self.stats: list[dict] = []
+
+    # sequence accounting (protocol.SeqTracker)
+    gaps = property(lambda self: self.seq.gaps)
+    missing = property(lambda self: self.seq.missing)
+    samples = property(lambda self: self.seq.samples)
+    blocks_received = property(lambda self: self.seq.blocks)
+
+    def recv(self, timeout: float = 1.0) -> tuple[str, dict] | None:
+        if not self.sock.poll(int(timeout * 1000)):
+            return None
+        frames = self.sock.recv_multipart()
+        topic = frames[0].decode("ascii", "replace")
+        msg = proto.decode_message(frames[-1])
+        if topic == "tel":
+            self.seq.block(msg)
+        elif topic == "evt":
+            self.events.append(msg)
+        elif topic == "stats":
+            self.stats.append(msg)
+        return topic, msg
+
+    def blocks(self, timeout: float = 1.0, duration: float | None = None):
+        """Yield telemetry blocks; stops after ``duration`` seconds (None = forever) or when nothing arrives
+        for ``timeout`` seconds."""
+        t_end = None if duration is None else time.monotonic() + duration
+        while t_end is None or time.monotonic() < t_end:
+            r = self.recv(timeout)
+            if r is None:
+                return
+            if r[0] == "tel":
+                yield r[1]
+
+    def wait_connected(self, timeout: float = 10.0) -> None:
+        """Block until the first telemetry block arrives (the subscription is then in place)."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            r = self.recv(0.2)
+            if r is not None and r[0] == "tel":
+                return
+        raise TimeoutError(f"no telemetry from {self.endpoint} within {timeout:g} s")
+
+    def close(self) -> None:
+        self.sock.close(0)
+        if self._own_ctx:
+            self.ctx.term()
+
+    def __enter__(self) -> "TelemetrySubscriber":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class ScanRecord:
+    """What a subscriber received for one scan: all of its samples (ramp, hold, raster) by column."""
+
+    scan_id: int
+    params: dict
+    reply: dict
+    event: dict | None
+    columns: dict[str, np.ndarray]
+    gaps: int
+    missing: int
+    ts_s: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def samples(self) -> int:
+        return len(self.columns.get("y", ()))
+
+    def metric_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(y_d, y) over the scan's hold and raster segments (what Eqs. 21-22 are taken over)."""
+        seg = self.columns["seg"]
+        m = (seg == proto.SEG_SCAN_HOLD) | (seg == proto.SEG_RASTER)
+        return self.columns["y_d"][m], self.columns["y"][m]
+
+    def metrics(self):
+        from mrairc_rt.control.metrics import scan_metrics  # noqa: PLC0415
+
+        yd, y = self.metric_arrays()
+        return scan_metrics(yd, y, self.ts_s, self.params["freq_hz"], min(2.0, float(self.params["periods"])))
+
+    @property
+    def finished(self) -> bool:
+        return self.event is not None and self.event.get("event") == "scan_finished"
+
+
+def run_scan(client: Client, sub: TelemetrySubscriber, timeout: float | None = None, **params) -> ScanRecord:
+    """Start a scan and collect its telemetry until the daemon's ``scan_finished`` (or ``scan_aborted``)
+    event for it arrives. ``params`` are start_scan's (freq_hz, amplitude_um, offset_um, periods, hold_s,
+    ramp_um_s)."""
+    sub.wait_connected()
+    gaps0, missing0 = sub.gaps, sub.missing
+    reply = client.start_scan(**params)
+    sid = int(reply["scan_id"])
+    if timeout is None:
+        timeout = 10.0 + 5.0 * float(reply["duration_s"])
+    parts: dict[str, list] = {k: [] for k in ("seq",) + proto.COLUMNS}
+    event = None
+    ts_s = None
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        r = sub.recv(0.5)
+        if r is None:
+            continue
+        topic, msg = r
+        if topic == "tel":
+            ts_s = float(msg["ts_s"])
+            sc = np.asarray(msg["scan"])
+            idx = np.nonzero(sc == sid)[0]
+            if len(idx):
+                parts["seq"].append(msg["seq0"] + idx)
+                for k in proto.COLUMNS:
+                    parts[k].append(np.asarray(msg[k])[idx])
+        elif topic == "evt" and msg.get("scan_id") == sid and msg.get("event") in ("scan_finished",
+                                                                                   "scan_aborted"):
+            event = msg
+            break
+    cols = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in parts.items()}
+    return ScanRecord(scan_id=sid, params=reply.get("params", params), reply=reply, event=event, columns=cols,
+                      gaps=sub.gaps - gaps0, missing=sub.missing - missing0,
+                      ts_s=ts_s if ts_s is not None else float(reply["duration_s"]) / max(1, int(reply["samples"])))

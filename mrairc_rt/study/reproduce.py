@@ -1,0 +1,202 @@
+"""The paper's results in simulation: Fig. 9's grid, Fig. 6's convergence check, Fig. 7's 10 Hz / 1000 g case,
+printed beside the paper's numbers and written as Markdown into docs/results.md. Offline code."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mrairc_rt.wiring import build
+from mrairc_rt.config import Config
+from mrairc_rt.study.sim import Scenario, simulate
+
+FREQS_HZ = (5.0, 10.0, 20.0)
+LOADS_G = (0.0, 200.0, 400.0, 800.0, 1000.0)
+CONTROLLERS = ("irc", "mrairc", "mrairc-mit", "mrairc-paper")
+
+# What the paper reports (um). Simulation: Fig. 7 only. Experiment: Sec. V.C (10 Hz ranges over 0-1000 g,
+# 20 Hz / 1000 g maxima); Fig. 9's other bars are not given as numbers in the text.
+PAPER_SIM_10HZ_1000G = {"irc": {"max_um": 0.078, "rms_um": 0.047}, "mrairc": {"max_um": 0.048, "rms_um": 0.015}}
+PAPER_EXP = {
+    "10 Hz, 0-1000 g, IRC": "RMS 0.025-0.080, MAX 0.054-0.171",
+    "10 Hz, 0-1000 g, MRAIRC": "RMS 0.025-0.046, MAX 0.059-0.074",
+    "20 Hz, 1000 g, IRC": "RMS 0.211, MAX 0.368",
+    "20 Hz, 1000 g, MRAIRC": "RMS 0.097, MAX 0.176",
+}
+DOCS_RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results.md"
+
+
+def _progress(i: int, n: int, what: str, quiet: bool) -> None:
+    if not quiet:
+        sys.stderr.write(f"\r[reproduce] {i}/{n} {what:<40}")
+        sys.stderr.flush()
+
+
+def settle_time(t: np.ndarray, x: np.ndarray, target: float, tol: float = 0.02) -> float | None:
+    """Last time |x/target - 1| > tol (None if it never settles inside the run)."""
+    bad = np.abs(x / target - 1.0) > tol
+    if bad[-1]:
+        return None
+    idx = np.nonzero(bad)[0]
+    return float(t[idx[-1] + 1]) if len(idx) else 0.0
+
+
+def _oracle_cell(args):
+    cfg_dict, f, g = args
+    from mrairc_rt.study.oracle import oracle, schedule_seeds
+
+    cfg = Config.model_validate(cfg_dict)
+    sc = Scenario(controller="irc", load_g=g, freq_hz=f)
+    return oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
+
+
+def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False) -> list[dict]:
+    """The oracle (best fixed gains) of every grid cell, in parallel processes (~2 min on 2 cores)."""
+    import concurrent.futures as cf
+
+    jobs = [(cfg.model_dump(mode="json"), f, g) for f in FREQS_HZ for g in LOADS_G]
+    out = []
+    with cf.ProcessPoolExecutor(workers) as ex:
+        for i, r in enumerate(ex.map(_oracle_cell, jobs)):
+            _progress(i + 1, len(jobs), f"oracle {r['freq_hz']:g} Hz {r['load_g']:g} g", quiet)
+            out.append(r)
+    if not quiet:
+        sys.stderr.write("\n")
+    return out
+
+
+def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0, with_oracle: bool = False) -> dict:
+    t0 = time.perf_counter()
+    built = build(cfg)
+    grid_jobs = [(f, g, c) for f in FREQS_HZ for g in LOADS_G for c in CONTROLLERS]
+    n = len(grid_jobs) + 4
+    grid = []
+    for i, (f, g, c) in enumerate(grid_jobs):
+        _progress(i, n, f"grid {f:g} Hz {g:g} g {c}", quiet)
+        s, _ = simulate(cfg, Scenario(controller=c, load_g=g, freq_hz=f, scan_s=scan_s), built)
+        grid.append({k: s[k] for k in ("controller", "load_g", "freq_hz", "stable", "max_um", "rms_um",
+                                        "k_star", "kd_final", "kt_final", "kd_min", "kd_max", "kt_min",
+                                        "kt_max")})
+    # Fig. 6: nominal plant, gains started 50 % below and above the design, a 10 Hz raster from t = 0
+    # (the leading hold carries no excitation, so it is left out here), settling to within 2 %.
+    fig6 = []
+    des = built.design
+    # the envelope of this check is the nominal plant alone: its stable set admits the x1.5 start, which lies
+    # outside the set that is stable for every load 0-1500 g
+    lc = cfg.controller.limits
+    cfg6 = cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"limits": lc.model_copy(
+        update={"safe_set": lc.safe_set.model_copy(update={"loads_g": (0.0,)})})})})
+    built6 = build(cfg6)
+    for j, start in enumerate((0.5, 1.5)):
+        for law in ("mrairc-mit", "mrairc-paper"):
+            _progress(len(grid_jobs) + j, n, f"fig6 start x{start} {law}", quiet)
+            sc = Scenario(controller=law, load_g=0.0, freq_hz=10.0, hold_s=0.0, scan_s=1.0,
+                          kd0=des.kd * start, kt0=des.kt * start)
+            s, log = simulate(cfg6, sc, built6)
+            t = log.t_s
+            fig6.append({"controller": law, "start": start, "kd0": des.kd * start, "kt0": des.kt * start,
+                         "stable": s["stable"], "kd_final": s["kd_final"], "kt_final": s["kt_final"],
+                         "kd_settle_s": settle_time(t, log.kd, des.kd) if s["stable"] else None,
+                         "kt_settle_s": settle_time(t, log.kt, des.kt) if s["stable"] else None})
+    _progress(n, n, "done", quiet)
+    if not quiet:
+        sys.stderr.write("\n")
+    cell = {(r["freq_hz"], r["load_g"], r["controller"]): r for r in grid}
+    fig7 = {c: {"max_um": cell[(10.0, 1000.0, c)]["max_um"], "rms_um": cell[(10.0, 1000.0, c)]["rms_um"],
+                "paper": PAPER_SIM_10HZ_1000G.get(c)} for c in CONTROLLERS}
+    loaded = [(f, g) for f in FREQS_HZ for g in LOADS_G if g > 0]
+    better = [(f, g) for f, g in loaded if cell[(f, g, "mrairc")]["rms_um"] < cell[(f, g, "irc")]["rms_um"]]
+    better_mit = [(f, g) for f, g in loaded
+                  if cell[(f, g, "mrairc-mit")]["rms_um"] < cell[(f, g, "irc")]["rms_um"]]
+    checks = {
+        "irc_10hz_1000g_within_20pct": all(
+            abs(fig7["irc"][k] / PAPER_SIM_10HZ_1000G["irc"][k] - 1) <= 0.2 for k in ("max_um", "rms_um")),
+        "mrairc_10hz_1000g_rms_le_0.015": fig7["mrairc"]["rms_um"] <= 0.015,
+        "mrairc_10hz_1000g_max_le_0.048": fig7["mrairc"]["max_um"] <= 0.048,
+        "mrairc_rms_below_irc_loaded_cells": f"{len(better)}/{len(loaded)}",
+        "mrairc_loaded_cells_not_better": [f"{f:g} Hz / {g:g} g" for f, g in loaded if (f, g) not in better],
+        "mrairc_mit_rms_below_irc_loaded_cells": f"{len(better_mit)}/{len(loaded)}",
+        "no_default_cell_diverges": all(r["stable"] for r in grid if r["controller"] != "mrairc-paper"),
+        "mrairc_10hz_1000g": {k: fig7["mrairc"][k] for k in ("max_um", "rms_um")},
+        "paper_literal_cells_diverged": [f"{r['freq_hz']:g} Hz / {r['load_g']:g} g" for r in grid
+                                         if r["controller"] == "mrairc-paper" and not r["stable"]],
+        "fig6_settle_within_0.5s": all(
+            r["kd_settle_s"] is not None and r["kt_settle_s"] is not None and max(r["kd_settle_s"],
+                                                                                r["kt_settle_s"]) <= 0.5
+            for r in fig6 if r["controller"] == "mrairc-mit"),
+    }
+    out = {"design": {"kd": des.kd, "kt": des.kt, "d": des.d}, "grid": grid, "fig6": fig6, "fig7": fig7,
+            "paper_experiment": PAPER_EXP, "checks": checks, "wall_s": time.perf_counter() - t0,
+            "scan_s": scan_s}
+    if with_oracle:
+        out["oracle"] = grid_oracle(cfg, quiet=quiet)
+        ratios = [cell[(o["freq_hz"], o["load_g"], "mrairc")]["rms_um"] / o["rms_um"] for o in out["oracle"]]
+        out["checks"]["mrairc_over_oracle_worst"] = max(ratios)
+        out["checks"]["mrairc_over_oracle_cells_le_1.25"] = f"{sum(r <= 1.25 for r in ratios)}/{len(ratios)}"
+    return out
+
+
+def _f(x) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        return "∞" if x == float("inf") else f"{x:.4f}"
+    return str(x)
+
+
+def to_markdown(res: dict) -> str:
+    cell = {(r["freq_hz"], r["load_g"], r["controller"]): r for r in res["grid"]}
+    lines = ["# Reproduction of the paper's simulations", "",
+             "Generated by `mrairc-rt reproduce` (do not edit by hand). Every figure below is simulated by the "
+             "project's own controller and SIL-stage code (10 kHz, one-sample compute delay, ideal converters), "
+             f"a {res['scan_s']:g} s raster (at least 5 periods) of 2 um peak-to-peak after the paper's 0.2 s hold; "
+             "MAX/RMS are Eqs. 21-22 over the last two periods. `mrairc-paper` is Eqs. 15-16 with Eq. 20's gains "
+             "taken literally (no normalisation, no projection); `mrairc` is the project's default law "
+             "(docs/method.md). ∞ = the run diverged.", "",
+             "## Fig. 7: 10 Hz raster, 1000 g", "",
+             "| controller | MAX (um) | RMS (um) | paper MAX | paper RMS |", "|---|---|---|---|---|"]
+    for c, v in res["fig7"].items():
+        p = v["paper"] or {}
+        lines.append(f"| {c} | {_f(v['max_um'])} | {_f(v['rms_um'])} | {_f(p.get('max_um'))} | "
+                     f"{_f(p.get('rms_um'))} |")
+    ora = {(o["freq_hz"], o["load_g"]): o for o in res.get("oracle", [])}
+    lines += ["", "## Fig. 9 grid (simulation)", "",
+              "RMS (MAX) in um. `mrairc` = the default MMST law; `mrairc-mit` = MIT rule with normalisation and "
+              "projection; `literal` = Eqs. 15-16 with Eq. 20's gains as printed"
+              + ("; `oracle` = the best fixed-gain IRC for the cell (numerical search: a 12 x 12 grid and the "
+                 "schedule's gains for the cell, then Nelder-Mead)." if ora else "."), "",
+              "| f (Hz) | load (g) | IRC | mrairc | mrairc-mit | literal |" + (" oracle |" if ora else "")
+              + " mrairc/IRC |" + (" mrairc/oracle |" if ora else "") + " mrairc kd, kt |",
+              "|---|---|---|---|---|---|" + ("---|" if ora else "") + "---|" + ("---|" if ora else "") + "---|"]
+    for f in FREQS_HZ:
+        for g in LOADS_G:
+            i, m, mit, p = (cell[(f, g, c)] for c in CONTROLLERS)
+            row = (f"| {f:g} | {g:g} | {_f(i['rms_um'])} ({_f(i['max_um'])}) | {_f(m['rms_um'])} ({_f(m['max_um'])}) "
+                   f"| {_f(mit['rms_um'])} ({_f(mit['max_um'])}) | {_f(p['rms_um'])} ({_f(p['max_um'])}) |")
+            if ora:
+                o = ora[(f, g)]
+                row += f" {_f(o['rms_um'])} ({_f(o['max_um'])}) |"
+            row += f" {m['rms_um'] / i['rms_um']:.2f} |"
+            if ora:
+                row += f" {m['rms_um'] / ora[(f, g)]['rms_um']:.2f} |"
+            row += f" {m['kd_final']:.0f}, {m['kt_final']:.0f} |"
+            lines.append(row)
+    lines += ["", "Paper, experiment (Sec. V.C; Fig. 9's bars are not given as numbers):", ""]
+    lines += [f"- {k}: {v}" for k, v in res["paper_experiment"].items()]
+    lines += ["", "## Fig. 6: convergence on the nominal plant (10 Hz raster from t = 0)", "",
+              "| law | start | kd final | kt final | kd within 2 % after (s) | kt within 2 % after (s) |",
+              "|---|---|---|---|---|---|"]
+    for r in res["fig6"]:
+        lines.append(f"| {r['controller']} | x{r['start']:g} | {r['kd_final']:.1f} | {r['kt_final']:.2f} | "
+                     f"{_f(r['kd_settle_s'])} | {_f(r['kt_settle_s'])} |")
+    lines += ["", f"Design: kd = {res['design']['kd']:.1f}, kt = {res['design']['kt']:g}.", "", "## Checks", ""]
+    lines += [f"- {k}: {v}" for k, v in res["checks"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def print_table(res: dict, out=sys.stdout) -> None:
+    out.write(to_markdown(res))
+    out.write(f"\n(wall time {res['wall_s']:.1f} s)\n")

@@ -1,0 +1,207 @@
+"""Faster-than-real-time simulation: exactly the daemon's cycle ``hal.read() -> controller.update() ->
+hal.write()``, with the SIL stage in lockstep and the same controller objects, just without waiting for
+the clock. Offline driver code; what it calls per sample is the RT path.
+"""
+
+from __future__ import annotations
+
+import dataclasses as _dc
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hal.base import HardwareInterface
+from mrairc_rt.config import Config
+from mrairc_rt.control.irc import Irc
+from mrairc_rt.control.metrics import TrackingMetrics, scan_metrics
+from mrairc_rt.control.references import raster
+
+
+@dataclass
+class RunLog:
+    ts_s: float
+    y_d: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    kd: np.ndarray
+    kt: np.ndarray
+    eps1: np.ndarray
+    eps2: np.ndarray
+    stable: bool
+    diverged_at_s: float | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return np.arange(len(self.y)) * self.ts_s
+
+
+def run(ctrl: Irc, hal: HardwareInterface, y_d: np.ndarray, *, events: dict[int, float] | None = None,
+        diverge_um: float = 20.0) -> RunLog:
+    """Run ``ctrl`` against the active ``hal`` along ``y_d`` (one sample each).
+
+    ``events`` maps a sample index to a new load in grams (live ``set_load``). The run stops early and is
+    flagged unstable when |y - y_d| exceeds ``diverge_um`` or a gain/drive becomes non-finite.
+    """
+    events = events or {}
+    yd = y_d.tolist()
+    n = len(yd)
+    ys = [0.0] * n
+    us = [0.0] * n
+    kds = [0.0] * n
+    kts = [0.0] * n
+    e1s = [0.0] * n
+    e2s = [0.0] * n
+    read, write, update = hal.read, hal.write, ctrl.update
+    stable, k_div = True, None
+    ev_at = sorted(events)
+    next_ev = ev_at.pop(0) if ev_at else -1
+    for k in range(n):
+        if k == next_ev:
+            hal.set_load(events[k])
+            next_ev = ev_at.pop(0) if ev_at else -1
+        y = read()
+        r = yd[k]
+        u = update(y, r)
+        write(u)
+        ys[k] = y
+        us[k] = u
+        kds[k] = ctrl.kd
+        kts[k] = ctrl.kt
+        e1s[k] = ctrl.eps1
+        e2s[k] = ctrl.eps2
+        if not (abs(y - r) < diverge_um) or not math.isfinite(ctrl.kd + ctrl.kt):
+            stable, k_div = False, k
+            break
+    m = n if k_div is None else k_div + 1
+    a = np.array
+    return RunLog(ts_s=hal.ts_s, y_d=np.asarray(y_d[:m], float), y=a(ys[:m]), u=a(us[:m]), kd=a(kds[:m]),
+                  kt=a(kts[:m]), eps1=a(e1s[:m]), eps2=a(e2s[:m]), stable=stable,
+                  diverged_at_s=None if k_div is None else k_div * hal.ts_s)
+
+
+def summarize(log: RunLog, freq_hz: float, periods_metric: float = 2.0,
+              max_delay_s: float = 0.02) -> dict:
+    out: dict = {"stable": log.stable}
+    if log.stable:
+        m: TrackingMetrics = scan_metrics(log.y_d, log.y, log.ts_s, freq_hz, periods_metric, max_delay_s)
+        out.update(m.as_dict())
+    else:
+        out.update({"max_um": math.inf, "rms_um": math.inf, "k_star": None, "diverged_at_s": log.diverged_at_s})
+    out.update({"kd_final": float(log.kd[-1]), "kt_final": float(log.kt[-1]),
+                "kd_min": float(np.min(log.kd)), "kd_max": float(np.max(log.kd)),
+                "kt_min": float(np.min(log.kt)), "kt_max": float(np.max(log.kt))})
+    # parameter drift: the largest relative deviation of kd, kt from their value 2 s into the run (runs >= 4 s)
+    k0 = int(round(2.0 / log.ts_s))
+    if log.stable and len(log.kd) >= 2 * k0:
+        for name, g in (("kd", log.kd), ("kt", log.kt)):
+            out[f"{name}_drift"] = float(np.max(np.abs(g[k0:] / g[k0] - 1.0)))
+    if not all(math.isfinite(out[k]) for k in ("kd_final", "kt_final")):
+        out["stable"] = False
+    return out
+
+
+# ---- scenarios: a config + what to run ---------------------------------------------------------------------
+#: "mrairc" is the configured default adaptive law; "mrairc-mit" the MIT-rule law with normalisation and
+#: projection (docs/method.md) whatever the configured law; "mrairc-paper" is Eqs. 15-16 taken literally: the
+#: paper's sensitivity, no normalisation, no projection (only a huge box, so that a diverging run stays finite
+#: long enough to be reported).
+CONTROLLERS = ("irc", "mrairc", "mrairc-mit", "mrairc-paper")
+_WIDE = dict(kd_min=-1e12, kd_max=1e12, kt_min=-1e12, kt_max=1e12, kt_kd_max=math.inf, safe=None)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    controller: str = "mrairc"
+    load_g: float = 1000.0
+    freq_hz: float = 10.0
+    amplitude_um: float = 2.0
+    offset_um: float = 10.0
+    hold_s: float = 0.2
+    scan_s: float = 1.0  # raster duration (at least min_periods periods)
+    min_periods: int = 5
+    kd0: float | None = None
+    kt0: float | None = None
+    gamma_d: float | None = None
+    gamma_t: float | None = None
+    noise_nm: float | None = None
+    seed: int | None = None
+    quantize: bool | None = None
+    load_steps: tuple[tuple[float, float], ...] = ()  # (t_s, load_g)
+    second_mode_hz: float | None = None  # an unmodelled second resonance of the stage (xi 0.02, 0.02 um/V)
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if not (self.scan_s > 0 and self.hold_s >= 0 and self.freq_hz > 0 and self.amplitude_um >= 0):
+            raise ValueError("need scan_s > 0, hold_s >= 0, freq_hz > 0, amplitude_um >= 0")
+
+    @property
+    def periods(self) -> int:
+        return max(self.min_periods, int(round(self.scan_s * self.freq_hz)))
+
+
+#: what each adaptive study controller is: (law name or None = the configured law, parameter overrides,
+#: limit overrides)
+_VARIANTS = {"mrairc": (None, {}, {}), "mrairc-mit": ("normalized", {}, {}),
+             "mrairc-paper": ("paper", {"rho_d": math.inf, "rho_t": math.inf}, _WIDE)}
+
+
+def make_controller(cfg: Config, built, sc: Scenario) -> Irc:
+    """The controller object a scenario runs (the same classes as the daemon's)."""
+    from mrairc_rt.wiring import make_adaptive  # noqa: PLC0415 (import cycle)
+
+    if sc.controller == "irc":
+        return Irc(built.discrete, built.limits, kd=sc.kd0, kt=sc.kt0)
+    law, p_over, lim_over = _VARIANTS[sc.controller]
+    gam = {k: v for k, v in (("gamma_d", sc.gamma_d), ("gamma_t", sc.gamma_t)) if v is not None}
+    p = _dc.replace(built.params, **p_over, **gam)
+    lim = _dc.replace(built.limits, **lim_over)
+    c = make_adaptive(cfg, built, p, lim, kd=sc.kd0, kt=sc.kt0, law=law)
+    c.on_scan(sc.freq_hz)
+    return c
+
+
+def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = None) -> tuple[dict, RunLog]:
+    """Run one scenario faster than real time; returns (summary, log). The stage starts at rest at the
+    scan's offset (drive at the equilibrium voltage), the controller bumplessly from there."""
+    from mrairc_rt.wiring import build, build_hal  # noqa: PLC0415 (avoid an import cycle at module load)
+
+    sil = cfg.hal.sil
+    over = {}
+    if sc.noise_nm is not None:
+        over["noise_nm_rms"] = sc.noise_nm
+    if sc.seed is not None:
+        over["seed"] = sc.seed
+    if sc.quantize is not None:
+        over["quantize"] = sc.quantize
+    if sc.second_mode_hz is not None:
+        from hal.drivers.sil import ExtraModeSettings  # noqa: PLC0415
+
+        over["extra_modes"] = (*sil.extra_modes, ExtraModeSettings(freq_hz=sc.second_mode_hz))
+    dc = cfg.stage.model_for(sc.load_g).dc_gain
+    u0 = sc.offset_um / dc
+    over["initial_u_v"] = u0
+    over["timing"] = "lockstep"
+    cfg = cfg.model_copy(update={"hal": cfg.hal.model_copy(update={"driver": "sil",
+                                                                    "sil": sil.model_copy(update=over)})})
+    built = built or build(cfg)
+    hal = build_hal(cfg, load_g=sc.load_g)
+    hal.configure()
+    hal.activate()
+    ts = cfg.ts_s
+    if y_d is None:
+        y_d = raster(ts, sc.freq_hz, sc.amplitude_um, sc.offset_um, sc.periods, sc.hold_s)
+    ctrl = make_controller(cfg, built, sc)
+    ctrl.reset(hal.read(), u0, float(y_d[0]))
+    events = {int(round(t / ts)): g for t, g in sc.load_steps}
+    log = run(ctrl, hal, y_d, events=events, diverge_um=max(2.0, 5 * sc.amplitude_um))
+    hal.deactivate()
+    hal.close()
+    out = summarize(log, sc.freq_hz)
+    out.update(ctrl.status_fields())  # e.g. the MMST law's final load estimate (load_est_g)
+    out.update({"controller": sc.controller, "load_g": sc.load_g, "freq_hz": sc.freq_hz,
+                "amplitude_um": sc.amplitude_um, "offset_um": sc.offset_um, "duration_s": len(y_d) * ts,
+                "samples": len(log.y)})
+    return out, log

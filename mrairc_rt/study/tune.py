@@ -1,0 +1,377 @@
+"""``mrairc-rt tune``: the adaptation's free parameters chosen by search instead of the paper's trial and
+error (its Step 4). Offline code.
+
+Stage 1, the gain schedule (``--schedule compute``): the oracle (best fixed IRC gains, numerical search,
+restricted to the gain set that is stable for EVERY load of the envelope) at every schedule row's load and
+half-way between rows, then for each (row, scan frequency) the gains with the smallest worst ratio to those
+oracles over the row's cell. That table is what the MMST law switches to.
+Stage 2, the free parameters of the law (estimator time constant, switching hysteresis, gain slew): each
+candidate runs on a scenario set drawn from the envelope (the paper's grid plus seeded random scenarios:
+load 0-1500 g, 1-50 Hz, 0.2-10 um, offsets inside the stroke, noise up to 3 nm, quantisation, an unmodelled
+second mode, live load steps); the winner minimises the worst RMS ratio to each scenario's own oracle,
+subject to stability in every scenario.
+
+Every job goes through one ``concurrent.futures.Executor``: local processes by default, or a Dask
+distributed cluster (``--scheduler ADDRESS``, ``client.get_executor()``): the same code path. Each finished
+job is appended to a JSONL state file at once, so an interrupted run resumes without redoing it;
+results are keyed by their inputs, so the outcome is deterministic for a seed whatever the completion order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import itertools
+import json
+import math
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from mrairc_rt.config import Config
+
+FREQS_HZ = (2.0, 5.0, 10.0, 20.0, 50.0)
+# rows every 25 g where the best gains change fastest with load (and the RMS valley is narrowest), every 50 g to
+# 1000 g, every 100 g above (where the loads hardly differ)
+SCHEDULE_LOADS_G = tuple(float(x) for x in (*range(0, 300, 25), *range(300, 1000, 50), *range(1000, 1501, 100)))
+PAPER_GRID = tuple((f, g) for f in (5.0, 10.0, 20.0) for g in (0.0, 200.0, 400.0, 800.0, 1000.0))
+# the bank's band-pass low edge decides how much a DC-gain mismatch (an unmodelled mode's static gain, creep)
+# can pull the estimate at slow scans, against how much of a slow scan's excitation the bank sees
+CANDIDATES = {"tau_s": (0.1, 0.2, 0.4), "gain_slew_s": (0.01, 0.05), "hysteresis": (0.05, 0.2),
+              "prefilter_hz": ((5.0, 300.0), (10.0, 300.0))}
+
+
+# ---- jobs (top-level functions: they run in worker processes) ----------------------------------------------
+def _cfg(cfg_dict: dict) -> Config:
+    return Config.model_validate(cfg_dict)
+
+
+def job_point_oracle(cfg_dict: dict, freq_hz: float, load_g: float, n_grid: int, max_evals: int) -> dict:
+    """The oracle (best fixed gains) of the schedule's scenario at one load, inside the all-load stable set."""
+    from mrairc_rt.wiring import build
+    from mrairc_rt.study.oracle import oracle
+    from mrairc_rt.study.sim import Scenario
+
+    cfg = _cfg(cfg_dict)
+    r = oracle(cfg, Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz), n_grid=n_grid,
+               max_evals=max_evals, safe=build(cfg).limits.safe)
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+
+
+def job_schedule_row(cfg_dict: dict, freq_hz: float, loads_g: list[float], oracle_rms_um: list[float],
+                     seeds: list[list[float]], n_grid: int, max_evals: int) -> dict:
+    from mrairc_rt.wiring import build
+    from mrairc_rt.study.oracle import robust_gains
+
+    cfg = _cfg(cfg_dict)
+    return robust_gains(cfg, freq_hz, tuple(loads_g), tuple(oracle_rms_um), tuple(map(tuple, seeds)),
+                        safe=build(cfg).limits.safe, n_grid=n_grid, max_evals=max_evals)
+
+
+def job_oracle(cfg_dict: dict, scenario: dict, n_grid: int, max_evals: int) -> dict:
+    from mrairc_rt.study.oracle import oracle
+    from mrairc_rt.study.sim import Scenario
+
+    sc = Scenario(**_scenario_args(scenario))
+    r = oracle(_cfg(cfg_dict), sc, n_grid=n_grid, max_evals=max_evals)
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+
+
+def job_candidate(cfg_dict: dict, scenario: dict) -> dict:
+    from mrairc_rt.study.sim import Scenario, simulate
+
+    s, _ = simulate(_cfg(cfg_dict), Scenario(**_scenario_args(scenario)))
+    return {"stable": s["stable"], "rms_um": s["rms_um"], "kd_min": s["kd_min"], "kd_max": s["kd_max"],
+            "kt_min": s["kt_min"], "kt_max": s["kt_max"]}
+
+
+def _scenario_args(d: dict) -> dict:
+    d = dict(d)
+    d["load_steps"] = tuple(tuple(x) for x in d.get("load_steps", ()))
+    return d
+
+
+# ---- the scenario set -----------------------------------------------------------------------------------------
+def scenario_set(n_random: int, seed: int, controller: str = "mrairc", grid=PAPER_GRID) -> list[dict]:
+    """The paper's grid plus ``n_random`` seeded draws from the envelope."""
+    out = [dict(controller=controller, load_g=g, freq_hz=f) for f, g in grid]
+    rng = np.random.default_rng(seed)
+    for i in range(n_random):
+        amp = float(np.exp(rng.uniform(np.log(0.2), np.log(10.0))))
+        f = float(np.exp(rng.uniform(np.log(1.0), np.log(50.0))))
+        off_lo, off_hi = amp / 2 + 1.0, 65.0 - amp / 2  # inside the reachable stroke (0.716 um/V x 100 V)
+        sc = dict(controller=controller, load_g=round(float(rng.uniform(0, 1500)), 1), freq_hz=round(f, 3),
+                  amplitude_um=round(amp, 3), offset_um=round(float(rng.uniform(off_lo, off_hi)), 2),
+                  noise_nm=round(float(rng.uniform(0, 3.0)), 2), seed=int(rng.integers(1 << 30)),
+                  quantize=bool(rng.random() < 0.5), scan_s=max(1.0, 5.0 / f))
+        if i % 5 == 3:
+            sc["second_mode_hz"] = round(float(rng.uniform(900, 1500)), 1)
+        if i % 5 == 4:
+            t = round(0.2 + 0.4 * sc["scan_s"], 3)
+            sc["load_steps"] = [(t, round(float(rng.uniform(0, 1500)), 1))]
+        out.append(sc)
+    return out
+
+
+# ---- machinery ----------------------------------------------------------------------------------------------
+def _key(*parts) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+class State:
+    """Append-only JSONL of finished jobs: survives an interrupt (a torn last line is ignored)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.done: dict[str, dict] = {}
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                    self.done[rec["key"]] = rec["result"]
+                except (json.JSONDecodeError, KeyError, TypeError):
+                    continue  # a line torn by an interrupt
+        self._fh = path.open("a")
+
+    def put(self, key: str, result: dict) -> None:
+        self.done[key] = result
+        self._fh.write(json.dumps({"key": key, "result": result}) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class Progress:
+    def __init__(self, label: str, total: int, quiet: bool) -> None:
+        self.label, self.total, self.quiet, self.n, self.t0 = label, total, quiet, 0, time.perf_counter()
+
+    def tick(self, k: int = 1) -> None:
+        self.n += k
+        if self.quiet:
+            return
+        w = 30
+        fill = int(w * self.n / max(self.total, 1))
+        sys.stderr.write(f"\r[tune] {self.label:<22} [{'#' * fill}{'.' * (w - fill)}] {self.n}/{self.total} "
+                         f"{time.perf_counter() - self.t0:6.1f} s")
+        if self.n >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run_jobs(ex: cf.Executor, state: State, jobs: list[tuple[str, callable, tuple]], label: str,
+             quiet: bool) -> dict[str, dict]:
+    """Submit the jobs not already in ``state``; record each as it completes."""
+    todo = [(k, fn, args) for k, fn, args in jobs if k not in state.done]
+    prog = Progress(label, len(jobs), quiet)
+    prog.tick(len(jobs) - len(todo))
+    futs = {ex.submit(fn, *args): k for k, fn, args in todo}
+    for fut in cf.as_completed(futs):
+        state.put(futs[fut], fut.result())
+        prog.tick()
+    return {k: state.done[k] for k, _, _ in jobs}
+
+
+def make_executor(scheduler: str | None, workers: int):
+    """(executor, closer): a Dask cluster's executor when ``scheduler`` is given, else local processes."""
+    if scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError as e:
+            raise RuntimeError("--scheduler needs dask[distributed]: pip install 'mrairc-rt[tune]'") from e
+        client = Client(scheduler)
+        return client.get_executor(), client.close
+    ex = cf.ProcessPoolExecutor(max_workers=workers)
+    return ex, lambda: ex.shutdown(cancel_futures=True)
+
+
+# ---- the tuner ------------------------------------------------------------------------------------------------
+def schedule_cells(loads_g) -> list[tuple[float, ...]]:
+    """Each row's cell: the loads half-way to its neighbouring rows, and the row's own load."""
+    L = [float(x) for x in loads_g]
+    cells = []
+    for i, g in enumerate(L):
+        lo = 0.5 * (L[i - 1] + g) if i > 0 else g
+        hi = 0.5 * (g + L[i + 1]) if i < len(L) - 1 else g
+        cells.append(tuple(sorted({lo, g, hi})))
+    return cells
+
+
+def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
+                     point_search: tuple[int, int] = (10, 50), row_search: tuple[int, int] = (5, 60),
+                     polish_passes: int = 2, polish_evals: int = 40) -> dict:
+    """Stage 1: (a) the oracle at every row's load and every half-way load between rows, polished by restarts
+    from the neighbouring loads' optima; (b) per row, the gains with the smallest worst ratio to those oracles
+    over the row's cell (``oracle.robust_gains``): the load estimate may be anywhere in the cell. Jobs in parallel; rows are independent. ``point_search`` and
+    ``row_search`` are (grid points per axis, Nelder-Mead evaluations) of the two searches.
+    Returns (the row results, frequency-major; the schedule as ``ScheduleConfig`` fields)."""
+    fix = (base["stage"], base["controller"]["limits"], base["loop"], base["loop"]["compute_delay_samples"])
+    cells = schedule_cells(loads_g)
+    points = sorted({(f, g) for f in freqs_hz for c in cells for g in c})
+    pjobs = [(_key("point", *fix, f, g, *point_search), job_point_oracle, (base, f, g, *point_search))
+             for f, g in points]
+    pts = dict(zip(points, run_jobs(ex, state, pjobs, "schedule: oracle per load", quiet).values()))
+    # the RMS valley is narrow: an independent search at one load often misses the basin its neighbour found
+    # (5 Hz: 0.00237 um at 187.5 g, 0.00286 at 200 g). Polish passes: each load restarts from the best of its
+    # own and its neighbours' gains (+-2 loads), keeping whichever is better
+    for k in range(polish_passes):
+        pjobs, order = [], []
+        for f in freqs_hz:
+            col = [g for ff, g in points if ff == f]
+            for i, g in enumerate(col):
+                seeds = [[pts[(f, h)]["kd"], pts[(f, h)]["kt"]] for h in col[max(0, i - 2):i + 3]]
+                pjobs.append((_key("polish", *fix, f, g, seeds, polish_evals), job_schedule_row,
+                              (base, f, [g], [1.0], seeds, 0, polish_evals)))
+                order.append((f, g))
+        res = run_jobs(ex, state, pjobs, f"schedule: polish {k + 1}/{polish_passes}", quiet).values()
+        for key, r in zip(order, res):
+            if r["worst_ratio"] < pts[key]["rms_um"]:
+                pts[key] = {"kd": r["kd"], "kt": r["kt"], "rms_um": r["worst_ratio"]}
+    rjobs = []
+    for f in freqs_hz:
+        for i, cell in enumerate(cells):
+            near = {g for c in cells[max(0, i - 1):i + 2] for g in c}
+            seeds = [[pts[(f, g)]["kd"], pts[(f, g)]["kt"]] for g in sorted(near)]
+            ora = [pts[(f, g)]["rms_um"] for g in cell]
+            rjobs.append((_key("row", *fix, f, cell, ora, seeds, *row_search), job_schedule_row,
+                          (base, f, list(cell), ora, seeds, *row_search)))
+    rows = list(run_jobs(ex, state, rjobs, "schedule: robust rows", quiet).values())
+    n_f, n_l = len(freqs_hz), len(loads_g)
+    at = lambda i, j: rows[j * n_l + i]  # noqa: E731
+    return rows, {"loads_g": [float(x) for x in loads_g], "freqs_hz": [float(x) for x in freqs_hz],
+            "kd": [[at(i, j)["kd"] for j in range(n_f)] for i in range(n_l)],
+            "kt": [[at(i, j)["kt"] for j in range(n_f)] for i in range(n_l)],
+            "worst_ratio": [[at(i, j)["worst_ratio"] for j in range(n_f)] for i in range(n_l)],
+            "note": "mrairc-rt tune: per row, the gains inside the all-load stable set with the smallest worst "
+                    "RMS ratio to the oracle over the row's cell (its load and the loads half-way to its "
+                    "neighbours), 2 um raster, 10 um offset"}
+
+
+def write_schedule(path: Path, schedule: dict) -> None:
+    """The schedule as a config overlay (``controller.mmst.schedule``): loadable on its own or as
+    ``controller.mmst.schedule_file``."""
+    sch = {k: ([[round(v, 6) for v in r] for r in val] if k in ("kd", "kt", "worst_ratio") else val)
+           for k, val in schedule.items()}
+    head = ("# Gain schedule of the MMST law (controller.adaptation.law: mmst), written by\n"
+            "# `mrairc-rt tune --schedule compute --schedule-out`: per load row and scan frequency, the fixed gains\n"
+            "# inside the gain set stable for every load 0-1500 g with the smallest worst RMS ratio to the oracle\n"
+            "# over the row's cell (its load and the loads half-way to its neighbours). A valid config on its own.\n")
+    path.write_text(head + yaml.safe_dump({"controller": {"mmst": {"schedule": sch}}}, sort_keys=False,
+                                          default_flow_style=None, width=200))
+
+
+def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: str | None = None,
+         workers: int = 2, state_path: Path | None = None, quiet: bool = False, oracle_grid: int = 8,
+         oracle_evals: int = 40, candidates: dict | None = None, loads_g: tuple[float, ...] | None = None,
+         freqs_hz: tuple[float, ...] = FREQS_HZ, schedule_mode: str = "reuse", grid=PAPER_GRID,
+         schedule_out: Path | None = None) -> dict:
+    """Stage 1 (``schedule_mode="compute"``) recomputes the gain schedule (also written to ``schedule_out`` if
+    given), ``"reuse"`` takes the configured one (configs/schedule.yaml); stage 2 always runs."""
+    if schedule_mode not in ("reuse", "compute"):
+        raise ValueError(f"schedule_mode must be 'reuse' or 'compute', got {schedule_mode!r}")
+    t0 = time.perf_counter()
+    candidates = candidates or CANDIDATES
+    base = cfg.model_dump(mode="json")
+    loads_g = tuple(loads_g or SCHEDULE_LOADS_G)
+    state = State(state_path or out.with_suffix(out.suffix + ".state.jsonl"))
+    ex, close = make_executor(scheduler, workers)
+    try:
+        if schedule_mode == "reuse":
+            from mrairc_rt.wiring import load_schedule  # noqa: PLC0415
+
+            schedule = load_schedule(cfg).model_dump(mode="json")
+        else:
+            _, schedule = compute_schedule(ex, state, base, loads_g, freqs_hz, quiet)
+            if schedule_out is not None:
+                write_schedule(schedule_out, schedule)
+        # stage 2: oracle per scenario, then the candidates
+        scen = scenario_set(n_random, seed, grid=grid)
+        ojobs = [(_key("oracle", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
+                  (base, s, oracle_grid, oracle_evals)) for s in scen]
+        oracles = list(run_jobs(ex, state, ojobs, "oracle per scenario", quiet).values())
+        names = list(candidates)
+        combos = [dict(zip(names, v)) for v in itertools.product(*(candidates[n] for n in names))]
+        cjobs, cfgs = [], []
+        for c in combos:
+            d = json.loads(json.dumps(base))
+            d["controller"]["adaptation"]["law"] = "mmst"
+            d["controller"]["mmst"].update(c)
+            d["controller"]["mmst"]["schedule"] = schedule
+            cfgs.append(d)
+            for s in scen:
+                cjobs.append((_key("cand", d["controller"], d["stage"], d["loop"], s), job_candidate, (d, s)))
+        res = list(run_jobs(ex, state, cjobs, "candidates x scenarios", quiet).values())
+    finally:
+        close()
+        state.close()
+    n = len(scen)
+    table = []
+    for i, c in enumerate(combos):
+        rs = res[i * n:(i + 1) * n]
+        stable = all(r["stable"] for r in rs)
+        ratios = [r["rms_um"] / o["rms_um"] if r["stable"] else math.inf for r, o in zip(rs, oracles)]
+        grid_r = ratios[:len(grid)]
+        table.append({"params": c, "stable_all": stable, "worst_ratio": max(ratios), "worst_grid_ratio": max(grid_r),
+                      "median_ratio": float(np.median(ratios))})
+    # deterministic choice: worst ratio, then median, then the candidate order
+    best_i = min(range(len(table)), key=lambda i: (not table[i]["stable_all"], table[i]["worst_ratio"],
+                                                   table[i]["median_ratio"], i))
+    best = table[best_i]
+    tuned = json.loads(json.dumps(cfgs[best_i]))
+    doc = {"controller": {"adaptation": {"law": "mmst"}, "mmst": tuned["controller"]["mmst"]}}
+    header = (f"# Written by `mrairc-rt tune` (seed {seed}, {n} scenarios: the paper's grid + {n_random} random "
+              f"envelope scenarios).\n# Worst RMS ratio to the oracle {best['worst_ratio']:.3f} "
+              f"(paper grid {best['worst_grid_ratio']:.3f}), stable in every scenario: {best['stable_all']}.\n")
+    out.write_text(header + yaml.safe_dump(doc, sort_keys=False))
+    per_scenario = [{**s, "oracle_rms_um": o["rms_um"], "rms_um": r["rms_um"], "stable": r["stable"],
+                     "ratio": (r["rms_um"] / o["rms_um"]) if r["stable"] else math.inf,
+                     "kd_min": r["kd_min"], "kd_max": r["kd_max"], "kt_min": r["kt_min"], "kt_max": r["kt_max"]}
+                    for s, o, r in zip(scen, oracles, res[best_i * n:(best_i + 1) * n])]
+    return {"out": str(out), "scenarios": n, "candidates": len(combos), "best": best, "table": table,
+            "schedule": schedule, "per_scenario": per_scenario, "wall_s": time.perf_counter() - t0,
+            "scheduler": scheduler or f"local processes x{workers}", "seed": seed}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="configs/tuned.yaml", help="YAML config written (the daemon loads it)")
+    p.add_argument("--scenarios", type=int, default=40, help="random envelope scenarios beside the paper grid")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes")
+    p.add_argument("--state", default=None, help="resume file (default OUT.state.jsonl)")
+    p.add_argument("--schedule", choices=("reuse", "compute"), default="reuse",
+                   help="reuse the configured gain schedule (default) or recompute it (stage 1, about 1 h on 2 cores)")
+    p.add_argument("--schedule-out", default=None,
+                   help="with --schedule compute: also write the schedule alone (e.g. configs/schedule.yaml)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true")
+
+
+def main(args) -> int:
+    from mrairc_rt.config import load_config
+
+    if args.scenarios < 0 or args.workers < 1:
+        raise ValueError("--scenarios must be >= 0 and --workers >= 1")
+    if args.schedule_out and args.schedule != "compute":
+        raise ValueError("--schedule-out needs --schedule compute")
+    cfg = load_config(args.config)
+    out = Path(args.out)
+    res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
+               state_path=Path(args.state) if args.state else None, quiet=args.quiet,
+               schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None)
+    summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "scheduler", "seed")}
+    if args.json:
+        from mrairc_rt.cli import _json
+
+        print(_json({**summary, "table": res["table"], "per_scenario": res["per_scenario"]}))
+    else:
+        b = res["best"]
+        print(f"wrote {out}: {summary['scenarios']} scenarios x {summary['candidates']} candidates in "
+              f"{summary['wall_s']:.0f} s on {summary['scheduler']}")
+        print(f"best {b['params']}: worst ratio to oracle {b['worst_ratio']:.3f} (paper grid "
+              f"{b['worst_grid_ratio']:.3f}), median {b['median_ratio']:.3f}, stable everywhere: {b['stable_all']}")
+    return 0

@@ -1,0 +1,124 @@
+"""Wiring: validated ``Config`` -> the plain objects of the RT path (designs, controllers, the emulated plant,
+HAL drivers by name). Configure-time code (not RT path)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal import registry as hal_registry
+from hal.base import HardwareInterface
+from mrairc_rt.config import Config, config_dir
+from mrairc_rt.control import laws
+from mrairc_rt.control.design import IrcDesign, design_irc
+from mrairc_rt.control.discrete import DiscreteDesign, discretise
+from mrairc_rt.control.irc import Irc, Limits
+from mrairc_rt.control.laws.base import AdaptiveIrc, MraircParams
+from mrairc_rt.control.laws.mmst import GainSchedule
+from mrairc_rt.control.safe_set import SafeSet, compute_safe_set
+from hal.drivers.sil import SilStage
+from mrairc_rt.plant.emulator import BoucWen, ExtraMode, PiezoStage
+from mrairc_rt.plant.family import LoadRule, check_load_g
+
+
+@dataclass(frozen=True)
+class Built:
+    design: IrcDesign
+    discrete: DiscreteDesign
+    limits: Limits
+    params: MraircParams
+    law: str = "mmst"
+
+
+def build_design(cfg: Config) -> IrcDesign:
+    c = cfg.controller
+    return design_irc(c.nominal.model(), kt=c.kt, kd=c.kd, d=c.d)
+
+
+def build_safe_set(cfg: Config, des: IrcDesign) -> SafeSet | None:
+    ss = cfg.controller.limits.safe_set
+    if not ss.enabled:
+        return None
+    plants = tuple(cfg.stage.model_for(load) for load in ss.loads_g)
+    return compute_safe_set(plants, des.d, cfg.ts_s, cfg.loop.compute_delay_samples, margin=ss.margin)
+
+
+def build(cfg: Config) -> Built:
+    des = build_design(cfg)
+    c = cfg.controller
+    dd = discretise(des, cfg.ts_s, cfg.loop.compute_delay_samples, c.reference_discretisation, c.m_track_a0)
+    lc = c.limits
+    chain = cfg.hal.chain.spec()
+    lim = Limits(u_min_v=chain.u_min_v, u_max_v=chain.u_max_v, kd_min=lc.kd_min, kd_max=lc.kd_max,
+                 kt_min=lc.kt_min, kt_max=lc.kt_max,
+                 kt_kd_max=math.inf if lc.kt_kd_max is None else lc.kt_kd_max, safe=build_safe_set(cfg, des))
+    a = c.adaptation
+    params = MraircParams(gamma_d=a.gamma_d, gamma_t=a.gamma_t, rho_d=a.rho_d, rho_t=a.rho_t,
+                          freeze_when_saturated=a.freeze_when_saturated)
+    return Built(des, dd, lim, params, a.law)
+
+
+def load_schedule(cfg: Config):
+    """The MMST law's gain schedule (``controller.mmst``: inline, or its file in the configs directory)."""
+    return cfg.controller.mmst.load_schedule(config_dir())
+
+
+def build_schedule(cfg: Config) -> GainSchedule:
+    s = load_schedule(cfg)
+    return GainSchedule(s.loads_g, s.freqs_hz, s.kd, s.kt)
+
+
+def make_adaptive(cfg: Config, b: Built, params: MraircParams | None = None, limits: Limits | None = None,
+                  kd: float | None = None, kt: float | None = None, law: str | None = None) -> AdaptiveIrc:
+    """The adaptive controller of ``law`` (default: the configured one), built by its registry entry."""
+    ctx = laws.LawContext(dd=b.discrete, params=params or b.params, limits=limits or b.limits,
+                          family=cfg.stage.model_for, config_dir=config_dir())
+    return laws.build(law or b.law, ctx, cfg.controller.law_sections(), kd=kd, kt=kt)
+
+
+def build_controllers(cfg: Config, built: Built | None = None) -> dict[str, Irc]:
+    """The two controllers the protocol names: ``irc`` (fixed gains) and ``mrairc`` (the configured law)."""
+    b = built or build(cfg)
+    return {"irc": Irc(b.discrete, b.limits), "mrairc": make_adaptive(cfg, b)}
+
+
+def make_plant(cfg: Config, load_g: float | None = None, **over) -> PiezoStage:
+    """The emulated stage of ``hal.sil`` (its load, noise, hysteresis, extra modes, seed) over the configured
+    stage family; ``over`` replaces ``hal.sil`` fields (e.g. ``noise_nm_rms=3.0``)."""
+    s = cfg.hal.sil.model_copy(update=over) if over else cfg.hal.sil
+    return PiezoStage(None, cfg.ts_s, family=cfg.stage.model_for, load_g=s.load_g if load_g is None else load_g,
+                      extra_modes=tuple(ExtraMode(**m.model_dump()) for m in s.extra_modes),
+                      hysteresis=None if s.hysteresis is None else BoucWen(**s.hysteresis.model_dump()),
+                      noise_nm_rms=s.noise_nm_rms, seed=s.seed)
+
+
+def driver_context(cfg: Config, load_g: float | None = None) -> hal_registry.DriverContext:
+    return hal_registry.DriverContext(ts_s=cfg.ts_s, chain=cfg.hal.chain.spec(), safe_u_v=cfg.hal.safe_u_v,
+                                      compute_delay_samples=cfg.loop.compute_delay_samples,
+                                      sections=cfg.hal.sections(), make_plant=lambda: make_plant(cfg, load_g))
+
+
+def build_hal(cfg: Config, load_g: float | None = None) -> HardwareInterface:
+    """The configured driver (found by name in ``hal.registry``), UNCONFIGURED. ``load_g`` overrides the
+    emulated stage's starting load."""
+    h = cfg.hal
+    return hal_registry.make(h.driver, h.settings, driver_context(cfg, load_g))
+
+
+def sil_stage(ts_s: float = 1e-4, load_g: float = 0.0, *, models: dict | None = None, rule=None,
+              noise_nm_rms: float = 0.0, seed: int = 0, hysteresis: BoucWen | None = None,
+              extra_modes: tuple[ExtraMode, ...] = (), **sil_kwargs) -> SilStage:
+    """A SIL stage over explicit models per load (else ``rule``, default the paper's load rule), without a
+    Config: for tests and scripts. ``sil_kwargs`` go to ``SilStage`` (chain, quantize, timing, ...)."""
+    rule = rule or LoadRule()
+    models = dict(models or {})
+
+    def family(g: float):
+        g = check_load_g(g)
+        return models.get(g) or rule.model(g)
+
+    plant = PiezoStage(None, ts_s, family=family, load_g=load_g, extra_modes=extra_modes, hysteresis=hysteresis,
+                       noise_nm_rms=noise_nm_rms, seed=seed)
+    return SilStage(plant, ts_s, **sil_kwargs)
