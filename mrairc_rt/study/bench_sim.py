@@ -48,3 +48,21 @@ def bench_sim(cfg: Config, repeats: int = 7, ticks: int = 20000, with_reproduce:
         reproduce(cfg, quiet=True)
         out["reproduce_wall_s"] = time.perf_counter() - t0
     return out
+
+
+# ---- CLI: mrairc-rt bench sim --------------------------------------------------------------------------------------
+def add_arguments(p) -> None:
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--ticks", type=int, default=20000)
+    p.add_argument("--no-reproduce", action="store_true")
+
+
+def main(args) -> int:
+    from mrairc_rt.argtypes import _json  # noqa: PLC0415
+    from mrairc_rt.config import load_config  # noqa: PLC0415
+
+    out = bench_sim(load_config(args.config), repeats=args.repeats, ticks=args.ticks,
+                    with_reproduce=not args.no_reproduce)
+    print(_json(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0

@@ -137,3 +137,31 @@ def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0
     r, s = _rms(cfg, built, sc, kd, kt)
     return {"load_g": sc.load_g, "freq_hz": sc.freq_hz, "amplitude_um": sc.amplitude_um, "kd": kd, "kt": kt,
             "rms_um": r, "max_um": s["max_um"], "k_star": s["k_star"], "evaluations": evals}
+
+
+# ---- CLI: mrairc-rt oracle -----------------------------------------------------------------------------------------
+def add_arguments(p) -> None:
+    from mrairc_rt.argtypes import _nonneg, _positive  # noqa: PLC0415
+
+    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0)
+    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0)
+    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0)
+    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0)
+    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0)
+    p.add_argument("--json", action="store_true")
+
+
+def main(args) -> int:
+    import time  # noqa: PLC0415
+
+    from mrairc_rt.argtypes import _json  # noqa: PLC0415
+    from mrairc_rt.config import load_config  # noqa: PLC0415
+
+    cfg = load_config(args.config)
+    sc = Scenario(controller="irc", load_g=args.load_g, freq_hz=args.freq_hz, amplitude_um=args.amplitude_um,
+                  offset_um=args.offset_um, scan_s=args.duration_s)
+    t0 = time.perf_counter()
+    out = oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
+    out["wall_s"] = time.perf_counter() - t0
+    print(_json(out) if args.json else "\n".join(f"{k:>12}: {v}" for k, v in out.items()))
+    return 0

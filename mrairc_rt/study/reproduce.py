@@ -200,3 +200,36 @@ def to_markdown(res: dict) -> str:
 def print_table(res: dict, out=sys.stdout) -> None:
     out.write(to_markdown(res))
     out.write(f"\n(wall time {res['wall_s']:.1f} s)\n")
+
+
+# ---- CLI: mrairc-rt reproduce --------------------------------------------------------------------------------------
+def add_arguments(p) -> None:
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--no-write", action="store_true", help="don't write docs/results.md")
+    p.add_argument("--oracle", action="store_true", help="also search the best fixed gains of every grid cell "
+                                                         "(the yardstick; ~2 min on 2 cores)")
+    p.add_argument("--plots", default=None, metavar="DIR", help="write the figures as PNGs into DIR "
+                                                                "(needs matplotlib: pip install 'mrairc-rt[plots]')")
+
+
+def main(args) -> int:
+    from mrairc_rt.argtypes import _json  # noqa: PLC0415
+    from mrairc_rt.config import load_config  # noqa: PLC0415
+
+    cfg = load_config(args.config)
+    res = reproduce(cfg, quiet=args.quiet, with_oracle=args.oracle)
+    if not args.no_write:
+        DOCS_RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        DOCS_RESULTS.write_text(to_markdown(res))
+        sys.stderr.write(f"[reproduce] table written to {DOCS_RESULTS}\n")
+    if args.plots:
+        from mrairc_rt.study.plots import write_plots
+
+        for path in write_plots(cfg, res, args.plots):
+            sys.stderr.write(f"[reproduce] wrote {path}\n")
+    if args.json:
+        print(_json(res))
+    else:
+        print_table(res)
+    return 0

@@ -205,3 +205,53 @@ def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = Non
                 "amplitude_um": sc.amplitude_um, "offset_um": sc.offset_um, "duration_s": len(y_d) * ts,
                 "samples": len(log.y)})
     return out, log
+
+
+# ---- CLI: mrairc-rt simulate ---------------------------------------------------------------------------------------
+def add_arguments(p) -> None:
+    from mrairc_rt.argtypes import _load_step, _nonneg, _positive  # noqa: PLC0415
+
+    p.add_argument("--controller", choices=CONTROLLERS, default="mrairc",
+                   help="mrairc = the configured adaptive law (default MMST); mrairc-mit = the MIT-rule law with "
+                        "normalisation and projection; mrairc-paper = Eqs. 15-16 as printed")
+    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0)
+    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0)
+    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0, help="peak-to-peak")
+    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0)
+    p.add_argument("--hold-s", type=_nonneg("--hold-s"), default=0.2)
+    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0, help="raster duration")
+    p.add_argument("--kd0", type=_positive("--kd0"), default=None, help="initial kd (default Eq. 6)")
+    p.add_argument("--kt0", type=_positive("--kt0"), default=None, help="initial kt (default config, 258)")
+    p.add_argument("--gamma-d", type=float, default=None)
+    p.add_argument("--gamma-t", type=float, default=None)
+    p.add_argument("--noise-nm", type=_nonneg("--noise-nm"), default=None, help="sensor noise, nm RMS")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--quantize", action="store_true", default=None, help="16-bit DAC/ADC quantisation on")
+    p.add_argument("--load-step", type=_load_step, action="append", default=[], metavar="T_S:LOAD_G",
+                   help="a live load change at T_S seconds (repeatable)")
+    p.add_argument("--second-mode-hz", type=_positive("--second-mode-hz"), default=None,
+                   help="add an unmodelled second resonance to the stage at this frequency")
+    p.add_argument("--json", action="store_true")
+
+
+def main(args) -> int:
+    import time  # noqa: PLC0415
+
+    from mrairc_rt.argtypes import _json  # noqa: PLC0415
+    from mrairc_rt.config import load_config  # noqa: PLC0415
+
+    cfg = load_config(args.config)
+    sc = Scenario(controller=args.controller, load_g=args.load_g, freq_hz=args.freq_hz,
+                  amplitude_um=args.amplitude_um, offset_um=args.offset_um, hold_s=args.hold_s,
+                  scan_s=args.duration_s, kd0=args.kd0, kt0=args.kt0, gamma_d=args.gamma_d, gamma_t=args.gamma_t,
+                  noise_nm=args.noise_nm, seed=args.seed, quantize=args.quantize,
+                  load_steps=tuple(args.load_step), second_mode_hz=args.second_mode_hz)
+    t0 = time.perf_counter()
+    out, _ = simulate(cfg, sc)
+    out["wall_s"] = time.perf_counter() - t0
+    if args.json:
+        print(_json(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>16}: {v}")
+    return 0 if out["stable"] else 3

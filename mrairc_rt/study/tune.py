@@ -365,7 +365,7 @@ def main(args) -> int:
                schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None)
     summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "scheduler", "seed")}
     if args.json:
-        from mrairc_rt.cli import _json
+        from mrairc_rt.argtypes import _json
 
         print(_json({**summary, "table": res["table"], "per_scenario": res["per_scenario"]}))
     else:

@@ -1,0 +1,46 @@
+"""Command-line helpers shared by every subcommand: flag converters that name the flag in their error, and JSON
+output that survives non-finite floats."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+
+def _json(obj) -> str:
+    def fix(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+        if isinstance(x, dict):
+            return {k: fix(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [fix(v) for v in x]
+        return x
+    return json.dumps(fix(obj), indent=2)
+
+
+def _positive(name):
+    def conv(s):
+        v = float(s)
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {s!r}")
+        return v
+    return conv
+
+
+def _nonneg(name):
+    def conv(s):
+        v = float(s)
+        if not (math.isfinite(v) and v >= 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, got {s!r}")
+        return v
+    return conv
+
+
+def _load_step(s: str) -> tuple[float, float]:
+    try:
+        t, g = s.split(":")
+        return float(t), float(g)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G, e.g. 0.6:1000; got {s!r}") from None
