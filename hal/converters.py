@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+_INF = math.inf
+
 
 @dataclass(frozen=True)
 class ChainSpec:
@@ -77,8 +79,8 @@ class ConverterChain:
 
     # ---- actuator side ----------------------------------------------------------------------------
     def clamp_u_v(self, u_v: float) -> float:
-        """Saturate a drive voltage to the chain's range, counting saturations. Non-finite raises."""
-        if u_v != u_v or u_v in (math.inf, -math.inf):
+        """RT path. Saturate a drive voltage to the chain's range, counting saturations. Non-finite raises."""
+        if not -_INF < u_v < _INF:  # NaN fails every comparison
             raise ValueError(f"drive voltage is not finite: {u_v!r}")
         if u_v < self.u_min_v:
             self.dac_saturations += 1

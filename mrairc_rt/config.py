@@ -236,6 +236,17 @@ ControllerConfig = _with_sections(
     brings its own settings (``controller.mmst``), that law's settings model.""")
 
 
+class FaultConfig(Strict):
+    """``loop.faults``: the cycle's checks beyond the measurement window (service/faults.py)."""
+
+    clip_s: float = Field(0.005, ge=0, le=10)  # a reading on a sensor rail this long (reference elsewhere) faults
+    clip_margin_um: float = Field(0.5, ge=0)  # a reference this close to the rail makes a reading there plausible
+    stuck_s: float = Field(0.02, ge=0, le=10)  # a reading unchanged this long ...
+    stuck_drive_v: float = Field(1.0, gt=0)  # ... while the drive moved by more than this faults
+    max_error_um: float = Field(20.0, gt=0)  # |y_d - y| beyond this ...
+    error_s: float = Field(0.01, ge=0, le=10)  # ... for longer than this is divergence
+
+
 class LoopConfig(Strict):
     rate_hz: float = Field(10000.0, ge=100, le=100000)
     sched_fifo_priority: int = Field(80, ge=0, le=99)  # 0 = don't ask for SCHED_FIFO
@@ -250,6 +261,7 @@ class LoopConfig(Strict):
     compute_delay_samples: Literal[0, 1] = 1
     y_fault_min_um: float = -5.0
     y_fault_max_um: float = 105.0
+    faults: FaultConfig = FaultConfig()
 
 
 class ZmqConfig(Strict):
@@ -257,7 +269,9 @@ class ZmqConfig(Strict):
     telemetry_endpoint: str = "tcp://127.0.0.1:5556"
     max_message_bytes: int = Field(65536, ge=256, le=16 * 1024 * 1024)
     telemetry_block: int = Field(100, ge=1, le=10000)
-    sndhwm: int = Field(10000, ge=10)
+    #: what one subscriber that stops reading may cost: its queue (the PUB socket's SNDHWM) holds at most this
+    #: many MB of the largest messages (full telemetry blocks)
+    subscriber_queue_mb: float = Field(8.0, gt=0, le=1024)
 
 
 class ScanDefaults(Strict):

@@ -20,6 +20,7 @@ from mrairc_rt.control.laws.mmst import GainSchedule
 from mrairc_rt.control.safe_set import SafeSet, compute_safe_set
 from hal.drivers.sil import SilStage
 from mrairc_rt.plant.emulator import BoucWen, ExtraMode, PiezoStage
+from mrairc_rt.service.faults import FaultMonitor
 from mrairc_rt.plant.family import LoadRule, check_load_g
 
 
@@ -82,6 +83,18 @@ def build_controllers(cfg: Config, built: Built | None = None) -> dict[str, Irc]
     """The two controllers the protocol names: ``irc`` (fixed gains) and ``mrairc`` (the configured law)."""
     b = built or build(cfg)
     return {"irc": Irc(b.discrete, b.limits), "mrairc": make_adaptive(cfg, b)}
+
+
+def fault_monitor(cfg: Config, **over) -> FaultMonitor:
+    """The cycle's fault checks of ``cfg`` (``loop``: the window; ``loop.faults``: clipping, a stuck sensor,
+    divergence), the sensor rails from the converter chain; ``over`` replaces FaultMonitor arguments."""
+    lc, f, ch = cfg.loop, cfg.loop.faults, cfg.hal.chain.spec()
+    tol = 1e-9 * (ch.y_max_um - ch.y_min_um)  # a quantised full-scale code may land an ulp off the rail
+    kw = dict(clip_samples=round(f.clip_s / cfg.ts_s), clip_margin_um=f.clip_margin_um,
+              stuck_samples=round(f.stuck_s / cfg.ts_s), stuck_drive_v=f.stuck_drive_v, max_error_um=f.max_error_um,
+              error_samples=round(f.error_s / cfg.ts_s))
+    kw.update(over)
+    return FaultMonitor(lc.y_fault_min_um, lc.y_fault_max_um, ch.y_min_um + tol, ch.y_max_um - tol, **kw)
 
 
 def make_plant(cfg: Config, load_g: float | None = None, **over) -> PiezoStage:

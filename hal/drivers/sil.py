@@ -141,6 +141,7 @@ class SilStage(HardwareInterface):
 
     # ---- per tick (RT path) ----------------------------------------------------------------------------
     def read(self) -> float:
+        """RT path. The sensor through the ADC chain (clipped to its range, counted; quantised if asked)."""
         if not self.active:
             raise LifecycleError(f"read() needs state active, is {self.state.value}")
         y = self.plant.measure()
@@ -150,25 +151,37 @@ class SilStage(HardwareInterface):
         return chain.clamp_y_um(y)
 
     def write(self, u_v: float) -> None:
+        """RT path. Saturate (counted) and quantise the drive, then advance the plant: one sample in lockstep,
+        the periods that really elapsed in wallclock timing."""
         if not self.active:
             raise LifecycleError(f"write() needs state active, is {self.state.value}")
         chain = self.chain
         u = chain.clamp_u_v(u_v)  # raises on NaN/inf before anything moves
         if self.quantize:
             u = chain.dac_code_to_u_v(chain.u_v_to_dac_code(u))
-        n = 1
-        if not self.lockstep:
-            now = time.monotonic_ns()
-            n = (now - self._t_last_ns) // self._period_ns
-            if n < 1:
-                n = 1
-            # never let the emulated clock run ahead of real time (fast back-to-back writes would build a
-            # lead that later hides a real overrun)
-            self._t_last_ns = min(self._t_last_ns + n * self._period_ns, now)
-            if n > self.max_catchup_periods:  # a multi-second freeze: don't integrate for minutes
-                self._t_last_ns = now
-                n = self.max_catchup_periods
-            self.skipped_periods += n - 1
+        if self.lockstep:
+            if self.delay:
+                ua = self._u_pending_v
+                self.plant.step(ua)
+                self.u_applied_v = ua
+                self._u_pending_v = u
+            else:
+                self.plant.step(u)
+                self.u_applied_v = u
+            self.periods_advanced += 1
+            return
+        # wallclock: the periods that elapsed since the last write (at least one)
+        now = time.monotonic_ns()
+        n = (now - self._t_last_ns) // self._period_ns
+        if n < 1:
+            n = 1
+        # never let the emulated clock run ahead of real time (fast back-to-back writes would build a lead that
+        # later hides a real overrun)
+        self._t_last_ns = min(self._t_last_ns + n * self._period_ns, now)
+        if n > self.max_catchup_periods:  # a multi-second freeze: don't integrate for minutes
+            self._t_last_ns = now
+            n = self.max_catchup_periods
+        self.skipped_periods += n - 1
         step = self.plant.step
         if self.delay:
             # the previous command holds over the periods that elapsed, then this one takes over

@@ -21,14 +21,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mrairc_rt.control import kernels
 from mrairc_rt.control.discrete import DiscreteDesign, Tf
 from mrairc_rt.control.safe_set import SafeSet
 
 
 class Iir:
-    """Transposed direct-form II IIR filter, explicit state. RT path."""
+    """Transposed direct-form II IIR filter, explicit state. ``step`` (RT path) is a kernel specialised to the
+    filter's order (``control.kernels.iir``); the state is read and written through ``state``/``set_state``."""
 
-    __slots__ = ("b", "a", "s", "n", "y")
+    __slots__ = ("b", "a", "n", "step", "_get", "_set")
 
     def __init__(self, tf: Tf) -> None:
         b, a = list(tf.b), list(tf.a)
@@ -40,32 +42,34 @@ class Iir:
         self.b = tuple(b)
         self.a = tuple(a)
         self.n = n - 1
-        self.s = [0.0] * max(self.n, 1)
-        self.y = 0.0
+        self.step, self._get, self._set = kernels.iir(self.b, self.a)
+
+    @property
+    def s(self) -> list[float]:
+        """The state (a copy)."""
+        return self._get()[0]
+
+    @property
+    def y(self) -> float:
+        """The last output."""
+        return self._get()[1]
+
+    def same_filter(self, other: "Iir") -> bool:
+        return self.a == other.a and self.b == other.b
+
+    def copy_state(self, other: "Iir") -> None:
+        self._set(*other._get())
 
     def reset_steady(self, x: float) -> None:
         """State of the filter resting at a constant input ``x`` (output = DC gain * x)."""
         b, a, n = self.b, self.a, self.n
         yss = x * sum(b) / sum(a)
-        s = self.s
+        s = [0.0] * n
         acc = 0.0
         for i in range(n, 0, -1):
             acc += b[i] * x - a[i] * yss
             s[i - 1] = acc
-        self.y = yss
-
-    def step(self, x: float) -> float:
-        """RT path."""
-        b = self.b
-        a = self.a
-        s = self.s
-        y = b[0] * x + s[0]
-        n = self.n
-        for i in range(1, n):
-            s[i - 1] = b[i] * x - a[i] * y + s[i]
-        s[n - 1] = b[n] * x - a[n] * y
-        self.y = y
-        return y
+        self._set(s, yss)
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,8 @@ class Irc:
     #: the extra fields this controller reports in status / stats / telemetry blocks (status_fields keys)
     status_keys: tuple[str, ...] = ()
     __slots__ = ("dd", "lim", "ts_s", "d", "kd", "kt", "u", "y_track", "v", "e1", "e2", "y_m1", "y_m2",
-                 "eps1", "eps2", "saturated", "_md", "_mt", "kd_init", "kt_init")
+                 "eps1", "eps2", "saturated", "_md", "_mt", "kd_init", "kt_init", "_md_step", "_mt_step", "_u_max",
+                 "_u_min")
 
     def __init__(self, dd: DiscreteDesign, limits: Limits = Limits(), kd: float | None = None,
                  kt: float | None = None) -> None:
@@ -104,6 +109,8 @@ class Irc:
         self.kt_init = dd.kt0 if kt is None else float(kt)
         self._md = Iir(dd.m_damp)
         self._mt = Iir(dd.m_track)
+        self._md_step, self._mt_step = self._md.step, self._mt.step  # the filters' kernels (fixed per filter)
+        self._u_max, self._u_min = limits.u_max_v, limits.u_min_v
         self.kd = self.kd_init
         self.kt = self.kt_init
         self.set_gains(kd=self.kd_init, kt=self.kt_init)
@@ -149,9 +156,8 @@ class Irc:
         self.y_track = other.y_track
         self.v, self.e1, self.e2 = other.v, other.e1, other.e2
         for mine, theirs in ((self._md, other._md), (self._mt, other._mt)):
-            if mine.a == theirs.a and mine.b == theirs.b:
-                mine.s[:] = theirs.s
-                mine.y = theirs.y
+            if mine.same_filter(theirs):
+                mine.copy_state(theirs)
         self.y_m1, self.y_m2, self.eps1, self.eps2 = other.y_m1, other.y_m2, other.eps1, other.eps2
         self.saturated = other.saturated
 
@@ -191,22 +197,23 @@ class Irc:
         """RT path. One sample of the IRC law; returns the drive voltage u_v to write."""
         ts = self.ts_s
         e2 = y_d_um - y_um
-        yt = self.y_track + ts * self.kt * e2
-        v = yt + y_um + self.d * self.u
-        u = self.u + ts * self.kd * v
-        lim = self.lim
+        yt0 = self.y_track
+        u0 = self.u
+        yt = yt0 + ts * self.kt * e2
+        v = yt + y_um + self.d * u0
+        u = u0 + ts * self.kd * v
         # conditional integration: while the drive is at a limit, the tracking integrator is held only when
         # the error pushes further into that limit (holding it regardless latches the drive at the rail)
-        if u > lim.u_max_v:
-            u = lim.u_max_v
+        if u > self._u_max:
+            u = self._u_max
             self.saturated = True
             if e2 > 0.0:
-                yt = self.y_track
-        elif u < lim.u_min_v:
-            u = lim.u_min_v
+                yt = yt0
+        elif u < self._u_min:
+            u = self._u_min
             self.saturated = True
             if e2 < 0.0:
-                yt = self.y_track
+                yt = yt0
         else:
             self.saturated = False
         self.y_track = yt
@@ -214,8 +221,8 @@ class Irc:
         self.v = v
         self.e2 = e2
         self.e1 = yt - y_um
-        ym1 = self._md.step(yt)
-        ym2 = self._mt.step(y_d_um)
+        ym1 = self._md_step(yt)
+        ym2 = self._mt_step(y_d_um)
         self.y_m1 = ym1
         self.y_m2 = ym2
         self.eps1 = y_um - ym1

@@ -81,38 +81,38 @@ def metric_tail(plan: TrajPlan, metric_periods: float = 2.0, max_delay_s: float 
 
 
 class Trajectory:
-    """The values of a plan, sample by sample: ``value(i)`` for 0 <= i < n. RT path (floats only)."""
+    """The values of a plan, sample by sample: ``value(i)`` for 0 <= i < n (RT path, floats only; the plan's
+    constants are bound into the function once)."""
 
-    __slots__ = ("plan", "n", "n_ramp", "hold_end", "y0", "dy", "start", "freq_hz", "ts_s", "half_amp")
+    __slots__ = ("plan", "n", "value")
 
     def __init__(self, plan: TrajPlan) -> None:
         self.plan = plan
         self.n = plan.n
-        self.n_ramp = plan.n_ramp
-        self.hold_end = plan.n_ramp + plan.n_hold
-        self.y0 = float(plan.y0)
-        self.dy = float(plan.start) - float(plan.y0)
-        self.start = float(plan.start)
-        self.freq_hz = plan.freq_hz
-        self.ts_s = plan.ts_s
-        self.half_amp = 0.5 * plan.amplitude_um
+        self.value = _value_fn(plan)
 
-    def value(self, i: int) -> float:
-        """RT path. The reference at sample ``i`` (ramp, hold or raster)."""
-        if i < self.n_ramp:
-            return self.y0 + self.dy * (0.5 - 0.5 * math.cos(math.pi * (i + 1) / self.n_ramp))
-        if i < self.hold_end:
-            return self.start
-        p = (self.freq_hz * ((i - self.hold_end) * self.ts_s)) % 1.0
+    def values(self) -> list[float]:
+        """All samples (offline: the simulation's reference arrays)."""
+        v = self.value
+        return [v(i) for i in range(self.n)]
+
+
+def _value_fn(plan: TrajPlan):
+    def value(i: int, n_ramp=plan.n_ramp, hold_end=plan.n_ramp + plan.n_hold, y0=float(plan.y0),
+              dy=float(plan.start) - float(plan.y0), start=float(plan.start), freq=plan.freq_hz, ts=plan.ts_s,
+              half_amp=0.5 * plan.amplitude_um, pi=math.pi, cos=math.cos) -> float:
+        """RT path. The reference at sample ``i``: the approach ramp, the hold, then the raster."""
+        if i < n_ramp:
+            return y0 + dy * (0.5 - 0.5 * cos(pi * (i + 1) / n_ramp))
+        if i < hold_end:
+            return start
+        p = (freq * ((i - hold_end) * ts)) % 1.0
         if p < 0.25:
             tri = 4 * p
         elif p < 0.75:
             tri = 2 - 4 * p
         else:
             tri = 4 * p - 4
-        return self.start + self.half_amp * tri
+        return start + half_amp * tri
 
-    def values(self) -> list[float]:
-        """All samples (offline: the simulation's reference arrays)."""
-        v = self.value
-        return [v(i) for i in range(self.n)]
+    return value

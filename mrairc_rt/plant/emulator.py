@@ -46,7 +46,7 @@ class PiezoStage:
     the SIL driver (``hal.drivers.sil``) is given as its plant."""
 
     __slots__ = ("ts_s", "model", "_m", "x1", "x2", "_extra", "_xe", "_bw", "h_v", "_u_last",
-                 "_noise_um", "_rng", "_gauss", "family", "load_g")
+                 "_noise_um", "_rng", "_gauss", "family", "load_g", "_modes")
 
     def __init__(self, model: SecondOrderModel | None, ts_s: float, extra_modes: tuple[ExtraMode, ...] = (),
                  hysteresis: BoucWen | None = None, noise_nm_rms: float = 0.0, seed: int = 0,
@@ -69,6 +69,7 @@ class PiezoStage:
                                         2 * e.xi * 2 * math.pi * e.freq_hz, (2 * math.pi * e.freq_hz) ** 2, ts_s)
                        for e in extra_modes]
         self._xe = [[0.0, 0.0] for _ in extra_modes]
+        self._modes = tuple(zip(self._xe, self._extra))  # (state, ZOH coefficients) per extra mode
         self._bw = hysteresis
         self.h_v = 0.0
         self._u_last = 0.0
@@ -109,7 +110,7 @@ class PiezoStage:
 
     # ---- RT path -------------------------------------------------------------------------------
     def step(self, u_v: float) -> None:
-        """Advance one sample with ``u_v`` held (ZOH) over it."""
+        """RT path. Advance one sample with ``u_v`` held (ZOH) over it."""
         bw = self._bw
         if bw is not None:
             du = u_v - self._u_last
@@ -124,14 +125,14 @@ class PiezoStage:
         self.x1 = a11 * x1 + a12 * x2 + b1 * u_v
         self.x2 = a21 * x1 + a22 * x2 + b2 * u_v
         if self._extra:
-            for xe, (a11, a12, a21, a22, b1, b2) in zip(self._xe, self._extra):
+            for xe, (a11, a12, a21, a22, b1, b2) in self._modes:
                 e1 = xe[0]
                 e2 = xe[1]
                 xe[0] = a11 * e1 + a12 * e2 + b1 * u_v
                 xe[1] = a21 * e1 + a22 * e2 + b2 * u_v
 
     def measure(self) -> float:
-        """Displacement the sensor sees now, um (noise included when configured)."""
+        """RT path. Displacement the sensor sees now, um (noise included when configured)."""
         y = self.x1
         if self._xe:
             for xe in self._xe:

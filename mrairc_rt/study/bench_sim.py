@@ -1,6 +1,8 @@
-"""``mrairc-rt bench sim``: cost of one tick (controller update + SIL emulator read/write through the HAL)
-in CPython, and the wall time of the whole paper reproduction. IRC and MRAIRC are timed interleaved, in
-the same process, ``repeats`` times each; medians are reported (the machine is shared and noisy)."""
+"""``mrairc-rt bench sim``: cost of one tick of the simulation in CPython -- the daemon's cycle (read, reference,
+fault checks, controller update, write, telemetry row) against the SIL emulator, run by ``sim.run`` exactly as
+the simulation runs it -- and the wall time of the whole paper reproduction. IRC and MRAIRC are timed
+interleaved, in the same process, ``repeats`` times each; medians are reported (the machine is shared and
+noisy)."""
 
 from __future__ import annotations
 
@@ -15,17 +17,21 @@ def _one(cfg: Config, built, controller: str, ticks: int) -> float:
     from mrairc_rt.wiring import build_hal
     from mrairc_rt.study.sim import Scenario, make_controller
 
+    from mrairc_rt.study.sim import run
+    from mrairc_rt.wiring import fault_monitor
+
     hal = build_hal(cfg, load_g=1000.0)
     hal.configure()
     hal.activate()
     ctrl = make_controller(cfg, built, Scenario(controller=controller))
     ctrl.reset(hal.read(), 0.0, 0.0)
-    yd = (raster(cfg.ts_s, 10.0, 2.0, 10.0, 1e3, 0.0)[:ticks]).tolist()
-    read, write, update = hal.read, hal.write, ctrl.update
+    yd = raster(cfg.ts_s, 10.0, 2.0, 10.0, 1e3, 0.0)[:ticks]
+    mon = fault_monitor(cfg)
     t0 = time.perf_counter_ns()
-    for r in yd:
-        write(update(read(), r))
+    log = run(ctrl, hal, yd, diverge_um=1e9, faults=mon)
     dt = time.perf_counter_ns() - t0
+    if not log.stable or len(log.y) != len(yd):
+        raise RuntimeError(f"bench sim: the {controller} run stopped early ({log.extra})")
     return dt / len(yd) / 1e3
 
 

@@ -1,6 +1,8 @@
-"""Faster-than-real-time simulation: exactly the daemon's cycle ``hal.read() -> controller.update() ->
-hal.write()``, with the SIL stage in lockstep and the same controller objects, just without waiting for
-the clock. Offline driver code; what it calls per sample is the RT path.
+"""Faster-than-real-time simulation: the daemon's own cycle (``service.cycle.Cycle``: read -> reference ->
+fault checks -> update -> fault checks -> write -> telemetry row) with the same controller and HAL objects,
+the SIL stage in lockstep, ticked back to back instead of at the clock's deadlines. The run stops at the
+first fault; divergence (|y_d - y| beyond ``diverge_um``) is one. Offline driver code; what it calls per
+sample is the RT path.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from mrairc_rt.config import Config
 from mrairc_rt.control.irc import Irc
 from mrairc_rt.control.metrics import TrackingMetrics, scan_metrics
 from mrairc_rt.control.references import raster
+from mrairc_rt.control.trajectory import hold_samples
+from mrairc_rt.service.faults import FaultMonitor
 
 
 @dataclass
@@ -38,47 +42,60 @@ class RunLog:
 
 
 def run(ctrl: Irc, hal: HardwareInterface, y_d: np.ndarray, *, events: dict[int, float] | None = None,
-        diverge_um: float = 20.0) -> RunLog:
-    """Run ``ctrl`` against the active ``hal`` along ``y_d`` (one sample each).
+        diverge_um: float = 20.0, faults: FaultMonitor | None = None, n_hold: int = 0,
+        block: int = 1000) -> RunLog:
+    """Run ``ctrl`` against the active ``hal`` along ``y_d`` (one sample each) through the daemon's cycle.
 
-    ``events`` maps a sample index to a new load in grams (live ``set_load``). The run stops early and is
-    flagged unstable when |y - y_d| exceeds ``diverge_um`` or a gain/drive becomes non-finite.
+    ``events`` maps a sample index to a new load in grams (live ``set_load``, before that sample's tick).
+    ``faults``: the cycle's checks (default: divergence only); their divergence threshold is ``diverge_um``,
+    at the first sample. The run stops at the first fault and is flagged unstable.
     """
+    from mrairc_rt.service.cycle import RUN, ControllerSlot, Cycle, Rows  # noqa: PLC0415
+    from mrairc_rt.service.player import Player  # noqa: PLC0415
+
     events = events or {}
-    yd = y_d.tolist()
-    n = len(yd)
-    ys = [0.0] * n
-    us = [0.0] * n
-    kds = [0.0] * n
-    kts = [0.0] * n
-    e1s = [0.0] * n
-    e2s = [0.0] * n
-    read, write, update = hal.read, hal.write, ctrl.update
-    stable, k_div = True, None
+    inf = math.inf
+    mon = faults or FaultMonitor(-inf, inf, -inf, inf, stuck_samples=1 << 62)
+    mon.err_max, mon.err_n = float(diverge_um), 0
+    n = len(y_d)
+    rows = Rows(max(1, min(block, n)))
+    player = Player()
+    slot = ControllerSlot({ctrl.name: ctrl}, ctrl.name)
+    cycle = Cycle(hal, slot, player, mon, rows, safe_u_v=ctrl.lim.u_min_v, ramp_to_safe_samples=1, ts_s=hal.ts_s)
+    cycle.state, cycle.u = RUN, ctrl.u  # the caller has reset the controller
+    mon.reset(math.nan, ctrl.u)
+    player.play_values(y_d.tolist(), n_hold)
+    keep = ("y_d", "y", "u", "kd", "kt", "eps1", "eps2")
+    out = {k: [] for k in keep}
+    cols = rows.cols
+
+    def flush() -> None:
+        m = rows.n
+        for k in keep:
+            out[k].extend(cols[k] if m == rows.block else cols[k][:m])
+        rows.n = 0
+
+    tick, ts = cycle.tick, hal.ts_s
     ev_at = sorted(events)
     next_ev = ev_at.pop(0) if ev_at else -1
+    B = rows.block
     for k in range(n):
         if k == next_ev:
             hal.set_load(events[k])
             next_ev = ev_at.pop(0) if ev_at else -1
-        y = read()
-        r = yd[k]
-        u = update(y, r)
-        write(u)
-        ys[k] = y
-        us[k] = u
-        kds[k] = ctrl.kd
-        kts[k] = ctrl.kt
-        e1s[k] = ctrl.eps1
-        e2s[k] = ctrl.eps2
-        if not (abs(y - r) < diverge_um) or not math.isfinite(ctrl.kd + ctrl.kt):
-            stable, k_div = False, k
+        tick(k * ts)
+        if rows.n == B:
+            flush()
+        if cycle.state != RUN:
             break
-    m = n if k_div is None else k_div + 1
+    flush()
+    stable = cycle.state == RUN
+    m = len(out["y"])
     a = np.array
-    return RunLog(ts_s=hal.ts_s, y_d=np.asarray(y_d[:m], float), y=a(ys[:m]), u=a(us[:m]), kd=a(kds[:m]),
-                  kt=a(kts[:m]), eps1=a(e1s[:m]), eps2=a(e2s[:m]), stable=stable,
-                  diverged_at_s=None if k_div is None else k_div * hal.ts_s)
+    return RunLog(ts_s=ts, y_d=a(out["y_d"]), y=a(out["y"]), u=a(out["u"]), kd=a(out["kd"]), kt=a(out["kt"]),
+                  eps1=a(out["eps1"]), eps2=a(out["eps2"]), stable=stable,
+                  diverged_at_s=None if stable else (m - 1) * ts,
+                  extra={} if stable else {"fault": cycle.log.active})
 
 
 def summarize(log: RunLog, freq_hz: float, periods_metric: float = 2.0,
@@ -196,7 +213,10 @@ def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = Non
     ctrl = make_controller(cfg, built, sc)
     ctrl.reset(hal.read(), u0, float(y_d[0]))
     events = {int(round(t / ts)): g for t, g in sc.load_steps}
-    log = run(ctrl, hal, y_d, events=events, diverge_um=max(2.0, 5 * sc.amplitude_um))
+    from mrairc_rt.wiring import fault_monitor  # noqa: PLC0415
+
+    log = run(ctrl, hal, y_d, events=events, diverge_um=max(2.0, 5 * sc.amplitude_um), faults=fault_monitor(cfg),
+              n_hold=hold_samples(sc.hold_s, ts))
     hal.deactivate()
     hal.close()
     out = summarize(log, sc.freq_hz)

@@ -167,7 +167,18 @@ def test_status_options_and_requests_in_flight_together(daemon):
     assert all(len(e) == 2 and e[0] <= e[1] <= time.perf_counter_ns() for e in log["episodes"])
     assert len(log["episodes"]) == min(256, fresh["timing"]["stalls"])
     h = c.status(histograms=True)
-    assert sum(h["histograms"]["late_ns"].values()) >= h["timing"]["ticks"] > 0  # bins read a few ticks later
+    assert sum(n for _edge, n in h["histograms"]["late_ns"]) >= h["timing"]["ticks"] > 0  # bins read a few ticks later
+    # the reply decodes with msgpack's defaults, as docs/protocol.md's example does (no integer map keys)
+    raw = c.call_raw(proto.encode_request("status", histograms=True))
+    assert msgpack.unpackb(msgpack.packb(raw))["ok"]
+    req = zmq.Context.instance().socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.connect(daemon.command_endpoint)
+    try:
+        req.send(msgpack.packb({"cmd": "status", "histograms": True}))
+        assert req.poll(5000) and msgpack.unpackb(req.recv())["histograms"]["bin_ns"] == 1000
+    finally:
+        req.close(0)
     # several requests at once (DEALER: no lock-step): every one is answered, in order
     ctx = zmq.Context()
     s = ctx.socket(zmq.DEALER)

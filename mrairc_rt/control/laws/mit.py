@@ -56,8 +56,7 @@ class Mrairc(AdaptiveIrc):
         super().take_over(other)
         if isinstance(other, Mrairc) and other._exact == self._exact and other._fd.a == self._fd.a:
             for mine, theirs in ((self._fd, other._fd), (self._ft, other._ft)):
-                mine.s[:] = theirs.s
-                mine.y = theirs.y
+                mine.copy_state(theirs)
         else:
             self._fd.reset_steady(self.v if self._exact else self.e1)
             self._ft.reset_steady(self.e2)

@@ -13,6 +13,7 @@ from pathlib import Path
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from mrairc_rt.control import kernels
 from mrairc_rt.control.discrete import DiscreteDesign, Tf
 from mrairc_rt.control.irc import Iir, Irc, Limits
 from mrairc_rt.control.laws.base import AdaptiveIrc, MraircParams
@@ -116,10 +117,11 @@ class LoadBank:
     ``load_a + w (load_b - load_a)`` in the pair the present estimate walks to (or, clearly better, jumps to). Sensor noise cancels in
     ``e_a - e_b`` and is uncorrelated with it, so the estimate is unbiased under noise (a fit through the J
     values alone is pulled toward the middle of a cell by the noise floor). None when the bank cannot tell
-    the models apart (no excitation: a hold, a slow scan under noise). RT path: ``step``."""
+    the models apart (no excitation: a hold, a slow scan under noise). RT path: ``step`` (the scoring itself is
+    a kernel specialised to the bank's size, ``control.kernels.bank``)."""
 
-    __slots__ = ("loads_g", "lam", "beta", "z", "J", "C", "alpha", "n", "spread_floor", "hysteresis", "_pu",
-                 "_py", "rel_spread")
+    __slots__ = ("loads_g", "lam", "beta", "alpha", "n", "spread_floor", "hysteresis", "_pu", "_py", "rel_spread",
+                 "step", "_kget", "_kset")
 
     def __init__(self, loads_g: tuple[float, ...], poles_residues: tuple[tuple[complex, complex], ...],
                  ts_s: float, tau_s: float = 0.2, spread_floor_um2: float = 1e-8, hysteresis: float = 0.1,
@@ -134,9 +136,6 @@ class LoadBank:
         self.lam = [pr[0] for pr in poles_residues]
         self.beta = [pr[1] for pr in poles_residues]
         self.n = len(loads_g)
-        self.z = [0j] * self.n
-        self.J = [0.0] * self.n
-        self.C = [0.0] * (self.n - 1)
         self.alpha = min(1.0, ts_s / tau_s)
         self.spread_floor = spread_floor_um2
         self.rel_spread = rel_spread
@@ -146,40 +145,40 @@ class LoadBank:
         # kept out
         self._pu = Iir(prefilter) if prefilter is not None else None
         self._py = Iir(prefilter) if prefilter is not None else None
+        kstep, self._kget, self._kset = kernels.bank(self.lam, self.beta, self.alpha)
+        if self._pu is None:
+            self.step = kstep
+        else:
+            py, pu = self._py.step, self._pu.step
+
+            def step(y_um: float, u_applied_v: float) -> None:
+                """RT path. The band-passed sample scored by the bank."""
+                kstep(py(y_um), pu(u_applied_v))
+
+            self.step = step
+        # step(y_um, u_applied_v), RT path: score the predictions of this sample against y_um, then advance with
+        # the drive applied over the next sample
+
+    # the predictors' states and the error means (copies; for estimate, tests and plots)
+    z = property(lambda self: self._kget()[0])
+    J = property(lambda self: self._kget()[1])
+    C = property(lambda self: self._kget()[2])
 
     def settle(self, u_v: float, y_um: float | None = None) -> None:
         """Predictors at rest for a constant drive; errors forgotten."""
-        self.z = [b * u_v / (1.0 - lam) for lam, b in zip(self.lam, self.beta)]
-        self.J = [0.0] * self.n
-        self.C = [0.0] * (self.n - 1)
+        z = [b * u_v / (1.0 - lam) for lam, b in zip(self.lam, self.beta)]
         if self._pu is not None:
             # the band-pass removes DC: the predictors then work on deviations and start at rest at zero
             self._pu.reset_steady(u_v)
-            self._py.reset_steady(self.z[0].real if y_um is None else y_um)
-            self.z = [0j] * self.n
+            self._py.reset_steady(z[0].real if y_um is None else y_um)
+            z = [0j] * self.n
+        self._kset(z, [0.0] * self.n, [0.0] * (self.n - 1))
 
-    def step(self, y_um: float, u_applied_v: float) -> None:
-        """RT path. Score the predictions of this sample against ``y_um``, then advance with the drive applied over the
-        next sample. RT path."""
-        if self._pu is not None:
-            y_um = self._py.step(y_um)
-            u_applied_v = self._pu.step(u_applied_v)
-        z, J, C, lam, beta, a = self.z, self.J, self.C, self.lam, self.beta, self.alpha
-        zi = z[0]
-        e_prev = y_um - zi.real
-        J[0] += a * (e_prev * e_prev - J[0])
-        z[0] = lam[0] * zi + beta[0] * u_applied_v
-        for i in range(1, self.n):
-            zi = z[i]
-            e = y_um - zi.real
-            J[i] += a * (e * e - J[i])
-            C[i - 1] += a * (e_prev * e - C[i - 1])
-            z[i] = lam[i] * zi + beta[i] * u_applied_v
-            e_prev = e
-
-    def pair_fit(self, i: int) -> tuple[float, float]:
+    def pair_fit(self, i: int, J: list[float] | None = None, C: list[float] | None = None) -> tuple[float, float]:
         """(w, residual) of the least-squares fit of the output by models i and i + 1, w clamped to [0, 1]."""
-        ja, jb, c = self.J[i], self.J[i + 1], self.C[i]
+        if J is None:
+            _, J, C = self._kget()
+        ja, jb, c = J[i], J[i + 1], C[i]
         dd = ja + jb - 2.0 * c  # mean square of e_a - e_b = y_hat_b - y_hat_a
         if not dd > 0.0:
             return 0.0, ja
@@ -188,11 +187,12 @@ class LoadBank:
         return w, ja - 2.0 * w * (ja - c) + w * w * dd
 
     def estimate(self, current_g: float) -> float | None:
-        J = self.J
+        """RT path, every ``decide_every`` ticks (not every tick: it builds a short list of pair fits)."""
+        _, J, C = self._kget()
         jmin = min(J)
         if max(J) - jmin < self.spread_floor + self.rel_spread * jmin:
             return None
-        fits = [self.pair_fit(i) for i in range(self.n - 1)]  # (w, residual) per neighbouring pair
+        fits = [self.pair_fit(i, J, C) for i in range(self.n - 1)]  # (w, residual) per neighbouring pair
         best_i = min(range(self.n - 1), key=lambda k: fits[k][1])
         # from the pair that holds the present estimate, walk to a neighbouring pair while the fit is clamped
         # toward it and it fits no worse (the estimate is continuous across the model two pairs share) ...

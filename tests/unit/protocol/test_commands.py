@@ -1,5 +1,4 @@
-"""Protocol validation and state rules, the latency histogram's percentile maths, and the daemon's
-trajectory builder. No sockets, no daemon."""
+"""Protocol decoding, validation and state rules, reply encoding. No sockets, no daemon."""
 
 from __future__ import annotations
 
@@ -11,7 +10,6 @@ import pytest
 
 from mrairc_rt import protocol as proto
 from mrairc_rt.protocol import Bounds, ProtocolError, check_state, decode_request, validate
-from mrairc_rt.service.rt import Histogram
 
 
 # ---- decoding -----------------------------------------------------------------------------------------------
@@ -148,89 +146,6 @@ def test_replies_roundtrip():
     assert r["ok"] is True and r["v"] == 1.5
 
 
-# ---- histogram percentiles ------------------------------------------------------------------------------------
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_histogram_percentiles_match_numpy_on_integer_us(seed):
-    rng = np.random.default_rng(seed)
-    samples_us = np.concatenate([rng.integers(0, 30, 5000), rng.integers(30, 2000, 50)])
-    h = Histogram(max_us=10000)
-    for s in samples_us:
-        h.add(int(s) * 1000)
-    for q in (0, 1, 25, 50, 90, 99, 99.9, 100):
-        assert h.percentile_ns(q) / 1000 == pytest.approx(np.percentile(samples_us, q), abs=1e-9), q
-    assert h.max_ns == samples_us.max() * 1000
-    assert h.count == len(samples_us)
-
-
-def test_histogram_percentiles_within_one_bin_on_real_samples():
-    rng = np.random.default_rng(7)
-    ns = rng.exponential(8000, 20000).astype(np.int64)  # ~8 us mean, long tail
-    h = Histogram(max_us=100)
-    for v in ns:
-        h.add(int(v))
-    for q in (50, 90, 99, 99.9):
-        ref = np.percentile(ns, q)
-        got = h.percentile_ns(q)
-        if ref < 100_000:
-            assert ref - 1000 <= got <= ref + 1e-6, (q, got, ref)
-    # percentiles landing in the overflow bin report the exact maximum
-    big = Histogram(max_us=10)
-    for v in (1000, 2000, 50_000, 90_000):
-        big.add(v)
-    assert big.overflow == 2
-    assert big.percentile_ns(100) == 90_000
-    assert big.order_stat_ns(2) == 90_000  # overflowed order statistic: the max (an upper bound)
-
-
-def test_two_range_histogram_matches_numpy():
-    rng = np.random.default_rng(3)
-    fine = rng.integers(0, 1000, 3000)  # 1 us bins: exact
-    coarse = rng.integers(1000, 9990, 300) // 10 * 10  # 10 us bins, samples on bin edges: exact too
-    samples_us = np.concatenate([fine, coarse, [25_000]])  # and one overflow
-    h = Histogram(max_us=10000, fine_max_us=1000, coarse_bin_us=10)
-    assert h.nbins == 1000 + 900
-    for s_ in samples_us:
-        h.add(int(s_) * 1000)
-    assert h.overflow == 1 and h.index(999_999) == 999 and h.index(1_000_000) == 1000
-    assert h.index(9_999_999) == 1899 and h.index(10_000_000) == 1900
-    assert h.edge_ns(1000) == 1_000_000 and h.edge_ns(1899) == 9_990_000
-    for q in (10, 50, 90, 95, 99, 99.9, 100):
-        assert h.percentile_ns(q) / 1000 == pytest.approx(np.percentile(samples_us, q), abs=1e-9), q
-    # off-edge samples in the coarse range: at most one coarse bin (10 us) low
-    h2 = Histogram(max_us=10000, fine_max_us=1000, coarse_bin_us=10)
-    vals = rng.integers(1_000_000, 9_000_000, 500)
-    for v in vals:
-        h2.add(int(v))
-    for q in (50, 99):
-        ref = np.percentile(vals, q)
-        assert ref - 10_000 <= h2.percentile_ns(q) <= ref + 1e-6
-
-
-def test_histogram_summary_and_reset():
-    h = Histogram(max_us=50)
-    assert h.percentile_ns(50) is None
-    for v in (1000, 2000, 3000):
-        h.add(v)
-    s = h.summary_us()
-    assert s["p50"] == 2.0 and s["max"] == 3.0 and s["count"] == 3 and s["mean"] == 2.0
-    assert h.sparse() == {1000: 1, 2000: 1, 3000: 1}
-    h.reset()
-    assert h.count == 0 and h.max_ns == 0 and sum(h.bins) == 0
-
-
-def test_histogram_sparse_matches_the_bins_fine_coarse_and_overflow():
-    h = Histogram(max_us=10000, fine_max_us=1000, coarse_bin_us=10)
-    for ns in (0, 999, 1000, 1000, 999_999, 1_000_000, 1_009_999, 5_555_555, 10_000_000, 50_000_000):
-        h.add(ns)
-    ref = {}
-    for i, c in enumerate(h.bins):
-        if c:
-            ref[h.edge_ns(i)] = ref.get(h.edge_ns(i), 0) + c
-    assert h.sparse() == ref
-    assert ref[0] == 2 and ref[1000] == 2 and ref[1_000_000] == 2 and ref[h.edge_ns(h.nbins)] == 2
-    assert all(type(k) is int and type(v) is int for k, v in h.sparse().items())  # msgpack-able
-
-
 def test_join_map_items_is_one_map():
     fixed, n = proto.pack_map_items({"a": 1, "rt": [{"name": "x" * 40}] * 3})
     for k in (0, 5, 20, 70000):  # fixmap, map16 and map32 headers
@@ -245,108 +160,3 @@ def test_status_options_are_bools():
     for name in ("fresh", "stall_log"):
         with pytest.raises(ProtocolError, match="must be true or false"):
             validate("status", {name: 1})
-
-
-# ---- the daemon's status path (no loop, no sockets) -------------------------------------------------------
-@pytest.fixture(scope="module")
-def idle_daemon():
-    from mrairc_rt.config import load_config
-    from mrairc_rt.service.daemon import Daemon
-
-    d = Daemon(load_config(), "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
-
-    class _Worker:
-        alive = False
-
-    d.worker = _Worker()
-    return d
-
-
-def _status(d, **p) -> dict:
-    """A status reply as the daemon sends it: stepped to the end, decoded."""
-    from mrairc_rt.service.daemon import _run
-
-    g = d._cmd_status(p)
-    r = _run(g)
-    return proto.decode_message(r if isinstance(r, bytes) else proto.encode_reply(r))
-
-
-def _steps(g) -> tuple[int, object]:
-    n = 0
-    while True:
-        try:
-            next(g)
-        except StopIteration as e:
-            return n, e.value
-        n += 1
-
-
-def test_status_answers_at_once_from_the_percentile_cache(idle_daemon):
-    from mrairc_rt.service.daemon import _run
-
-    d = idle_daemon
-    d._cmd_reset_stats({})
-    for v in range(1000, 101_000, 1000):  # 1..100 us
-        d.late.add(v)
-        d.compute.add(2 * v)
-    # the cache was computed on empty histograms: those two are recomputed first, one step each, then the map
-    # (one step) and its encoding
-    n, raw = _steps(d._cmd_status({}))
-    assert n == 3 and isinstance(raw, bytes)
-    st = proto.decode_message(raw)
-    assert st["ok"] and st["cmd"] == "status"
-    assert st["law"] == "mmst" and "load_est_g" in st and st["controller"] == "mrairc"
-    exact = d.late.summary_us()
-    assert st["timing"]["late_p50_us"] == exact["p50"] and st["timing"]["late_max_us"] == 100.0
-    # now the cache stands: two steps, and new samples show in counts/max at once, in percentiles after a refresh
-    d.late.add(500_000)
-    n, raw = _steps(d._cmd_status({}))
-    t = proto.decode_message(raw)["timing"]
-    assert n == 1 and t["late_max_us"] == 500.0 and t["late_p50_us"] == exact["p50"]
-    for _ in range(len(d._hists)):  # what the loop does in spare time, one histogram per step
-        d._refresh_pct_step()
-    t = _status(d)["timing"]
-    exact = d.late.summary_us()
-    assert t["late_p50_us"] == exact["p50"] and t["late_p99_us"] == exact["p99"]
-    assert t["compute_p99_us"] == d.compute.summary_us()["p99"]
-    assert t["percentiles_age_ms"] >= 0
-    full = _status(d, fresh=True)
-    assert set(full) == set(st)  # the quick reply has every field of the full one
-    # fresh / histograms: recomputed over a few ticks (a generator), same figures
-    g = d._cmd_status({"fresh": True, "histograms": True})
-    assert not isinstance(g, dict)
-    st2 = _run(g)
-    assert st2["timing"]["late_p50_us"] == exact["p50"]
-    assert st2["histograms"]["late_ns"] == d.late.sparse()
-    assert st2["law"] == "mmst" and st2["rt"] == st["rt"]
-    proto.decode_message(proto.encode_reply(st2))  # encodable
-    d._cmd_reset_stats({})
-    assert _status(d)["timing"]["late_p50_us"] is None
-
-
-def test_stall_log_is_a_ring_of_the_latest_episodes(idle_daemon):
-    from mrairc_rt.service.daemon import STALL_LOG
-
-    d = idle_daemon
-    d._cmd_reset_stats({})
-    assert _status(d, stall_log=True)["stall_log"]["episodes"] == []
-    for k in range(STALL_LOG + 3):  # as the loop writes them
-        j = d._stall_n & (STALL_LOG - 1)
-        d._stall_a[j], d._stall_b[j] = 10 * k, 10 * k + 5
-        d._stall_n += 1
-    log = _status(d, stall_log=True)["stall_log"]
-    assert log["dropped"] == 3 and len(log["episodes"]) == STALL_LOG
-    assert log["episodes"][0] == [30, 35] and log["episodes"][-1] == [10 * (STALL_LOG + 2), 10 * (STALL_LOG + 2) + 5]
-    d._cmd_reset_stats({})
-
-
-def test_bench_rtt_stats_separates_requests_overlapping_stalls():
-    from mrairc_rt.study.bench_loop import rtt_stats
-
-    ms = 1_000_000
-    stamps = [(i * 10 * ms, i * 10 * ms + ms // 2) for i in range(100)]  # 0.5 ms each
-    stamps[50] = (500 * ms, 508 * ms)  # caught in a 6 ms freeze
-    r = rtt_stats(stamps, [[501 * ms, 507 * ms]])
-    assert r["commands_overlapping_stalls"] == 1 and r["stall_episodes"] == 1
-    assert r["cmd_rtt_max_ms"] == pytest.approx(8.0) and r["cmd_rtt_max_ms_no_stall"] == pytest.approx(0.5)
-    assert r["cmd_rtt_p50_ms"] == pytest.approx(0.5)

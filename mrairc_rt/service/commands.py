@@ -1,0 +1,229 @@
+"""The command service: one handler per command of the protocol (docs/protocol.md, "Commands"), sans-I/O.
+
+``handle(body)`` takes a request's body frames and returns the reply (a dict, or already-encoded bytes), or a
+generator to be stepped in spare time that returns it (``status`` is built in budget-checked steps). It
+never raises and never changes state on error. The handlers reach the loop only through the parts they are
+given (the cycle and what it holds: controllers, player, HAL, faults; the timing statistics), so they are
+unit-tested without sockets. Adding a command: its spec in ``protocol/commands.py``, its ``_cmd_<name>``
+handler here, a test (DEVELOPERS.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from hal.base import CAP_TRUE_LOAD
+from mrairc_rt import protocol as proto
+from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S, plan_move, plan_scan
+from mrairc_rt.protocol import ProtocolError
+from mrairc_rt.service.cycle import FAULT, RUN, Cycle
+from mrairc_rt.service.timing import TimingStats
+
+
+class CommandService:
+    def __init__(self, cycle: Cycle, timing: TimingStats, bounds: proto.Bounds, *, max_request_bytes: int,
+                 static: dict | None = None, live=None) -> None:
+        self.cycle = cycle
+        self.timing = timing
+        self.bounds = bounds
+        self.max_req = int(max_request_bytes)
+        self.static = dict(static or {})  # the fixed part of status (version, pid, driver, rt steps, ...)
+        self._static_packed = proto.pack_map_items(self.static) if self.static else (b"", 0)
+        self.live = live or (lambda: {})  # the daemon's own live status fields (telemetry, commands, ...)
+        self.shutdown_requested = False
+        self.handled = 0
+        self.errors = 0
+        self._handlers = {name: getattr(self, "_cmd_" + name) for name in proto.COMMANDS}
+
+    def set_static(self, static: dict) -> None:
+        self.static = dict(static)
+        self._static_packed = proto.pack_map_items(self.static)
+
+    # ---- dispatch --------------------------------------------------------------------------------------------
+    def handle(self, body: list):
+        """One request (its body frames) -> reply dict, encoded bytes, or a generator returning either."""
+        self.handled += 1
+        cmd = None
+        try:
+            if len(body) != 1:
+                raise ProtocolError(f"a request must be exactly one frame (got {len(body)})")
+            cmd, params = proto.decode_request(body[0], self.max_req)
+            p = proto.validate(cmd, params, self.bounds)
+            cy = self.cycle
+            active = cy.log.active
+            proto.check_state(cmd, cy.state_name, cy.player.scan is not None, active["reason"] if active else None)
+            return self._handlers[cmd](p)
+        except ProtocolError as e:
+            self.errors += 1
+            return proto.error_reply(str(e), cmd)
+        except (ValueError, TypeError) as e:
+            self.errors += 1
+            return proto.error_reply(f"{cmd}: {e}", cmd)
+        except Exception as e:  # noqa: BLE001 - a bug in a handler must not kill the loop
+            self.errors += 1
+            return proto.error_reply(f"{cmd}: internal error: {type(e).__name__}: {e}", cmd)
+
+    # ---- helpers ---------------------------------------------------------------------------------------------------
+    def true_load(self) -> float | None:
+        hal = self.cycle.hal
+        return hal.true_load_g() if CAP_TRUE_LOAD in hal.capabilities else None
+
+    def _gains(self) -> dict:
+        return self.cycle.ctrls.gains()
+
+    def _check_duration(self, cmd: str, plan) -> None:
+        if plan.duration_s > MAX_TRAJECTORY_S:
+            raise ProtocolError(f"{cmd}: the trajectory (approach ramp {plan.n_ramp * plan.ts_s:.6g} s + hold + "
+                                f"raster) lasts {plan.duration_s:.6g} s, more than the limit of "
+                                f"{MAX_TRAJECTORY_S:g} s; use a faster ramp_um_s or a shorter scan")
+
+    # ---- status -----------------------------------------------------------------------------------------------------
+    def _status_fields(self, timing: dict) -> dict:
+        """The changing part of the status map."""
+        cy = self.cycle
+        c = cy.ctrl
+        pl = cy.player
+        sc, ls = pl.scan, pl.last_scan
+        d = proto.ok_reply("status")
+        d.update(
+            state=cy.state_name, mode=cy.mode, fault=cy.log.active, controller=c.name, y_um=cy.y, y_d_um=pl.ref,
+            u_v=cy.u, saturated=c.saturated, load_g=self.true_load(), seq=cy.seq,
+            scan=None if sc is None else {k: sc[k] for k in ("scan_id", "state", "params")},
+            last_scan=None if ls is None else {k: ls.get(k) for k in ("scan_id", "state", "metrics", "controller_end",
+                                                                     "load_g")},
+            hal=cy.hal.info(), timing=timing, faults=cy.log.as_status())
+        d.update(self.live())
+        d.update(self._gains())
+        return d
+
+    def _cmd_status(self, p: dict):
+        """Answered at once (timing percentiles from the spare-time cache); ``fresh`` recomputes the percentiles
+        first and ``histograms`` adds the raw bins, both over a few ticks."""
+        if not (p.get("fresh") or p.get("histograms")):
+            return self._status_quick(bool(p.get("stall_log")))
+        return self._status_full(p)
+
+    def _status_quick(self, stall_log: bool):
+        """Steps (each ~10-40 us, budget-checked): a stale cache entry recomputed, one per step; the map from the
+        live fields and the cached percentiles; its encoding (the fixed part pre-packed)."""
+        t = self.timing
+        for name, h in t.stale(t.clock()):
+            t.refresh(name, h)
+            yield
+        d = self._status_fields(t.timing_now())
+        if stall_log:
+            d["stall_log"] = t.stall_log()
+        yield
+        return proto.join_map_items(*self._static_packed, d)
+
+    def _status_full(self, p: dict):
+        timing = yield from self.timing.timing_gen()
+        d = dict(self.static)
+        d.update(self._status_fields(timing))
+        if p.get("stall_log"):
+            d["stall_log"] = self.timing.stall_log()
+        if p.get("histograms"):
+            yield
+            h = self.timing.histograms()
+            # [lower edge ns, count] pairs: msgpack maps with integer keys would need strict_map_key=False
+            d["histograms"] = {"late_ns": [[k, v] for k, v in h["late_ns"].items()], "bin_ns": h["bin_ns"],
+                               "compute_ns": [[k, v] for k, v in h["compute_ns"].items()]}
+        return d
+
+    # ---- controllers -----------------------------------------------------------------------------------------------
+    def _cmd_set_controller(self, p: dict) -> dict:
+        cy = self.cycle
+        old = cy.ctrls.switch(p["controller"])
+        new = cy.ctrls.active
+        if new is old:
+            return proto.ok_reply("set_controller", controller=new.name, changed=False, **self._gains())
+        cy.bind()
+        return proto.ok_reply("set_controller", controller=new.name, changed=True, previous=old.name,
+                              **self._gains())
+
+    def _cmd_set_gains(self, p: dict) -> dict:
+        ctrls = self.cycle.ctrls
+        m = ctrls.adaptive
+        newp = None
+        g = {k: p[k] for k in ("gamma_d", "gamma_t") if k in p}
+        if g:
+            if m is None:
+                raise ProtocolError("set_gains: no adaptive controller is configured (gamma_d, gamma_t)")
+            newp = dataclasses.replace(m.p, **g)  # validates (raises ValueError with a message)
+        if "kd" in p or "kt" in p:
+            ctrls.active.set_gains(kd=p.get("kd"), kt=p.get("kt"))  # validates, then assigns both
+        if newp is not None:
+            m.p = newp
+        return proto.ok_reply("set_gains", controller=ctrls.active.name, **self._gains())
+
+    def _cmd_adapt(self, p: dict) -> dict:
+        ctrls = self.cycle.ctrls
+        m = ctrls.adaptive
+        if m is None:
+            raise ProtocolError("adapt: no adaptive controller is configured")
+        mode = p["mode"]
+        if mode == "reset":
+            m.reset_gains()
+        else:
+            m.adapting = mode == "run"
+        return proto.ok_reply("adapt", mode=mode, active=ctrls.active is m, **self._gains())
+
+    # ---- trajectories ---------------------------------------------------------------------------------------------
+    def _cmd_set_setpoint(self, p: dict) -> dict:
+        cy = self.cycle
+        plan = plan_move(cy.player.ref, p["y_um"], p["ramp_um_s"], self.bounds.ts_s)
+        self._check_duration("set_setpoint", plan)
+        cy.player.abort("replaced by a new setpoint", cy.seq)  # the reference stays where it is
+        cy.player.move(plan)
+        return proto.ok_reply("set_setpoint", y_um=p["y_um"], from_um=plan.y0, ramp_um_s=p["ramp_um_s"],
+                              duration_s=plan.duration_s, samples=plan.n)
+
+    def _cmd_start_scan(self, p: dict) -> dict:
+        cy = self.cycle
+        plan = plan_scan(cy.player.ref, p["offset_um"], p["freq_hz"], p["amplitude_um"], p["periods"], p["hold_s"],
+                         p["ramp_um_s"], self.bounds.ts_s)
+        self._check_duration("start_scan", plan)
+        cy.player.abort("replaced by a scan", cy.seq)
+        for c in cy.ctrls.by_name.values():  # e.g. the MMST law schedules its gains by scan frequency
+            c.on_scan(p["freq_hz"])
+        c = cy.ctrl
+        sc = cy.player.start_scan(plan, p, cy.seq, {"controller_start": c.name, "kd_start": c.kd, "kt_start": c.kt,
+                                                    "load_g_start": self.true_load()})
+        return proto.ok_reply("start_scan", scan_id=sc["scan_id"], params=p, samples=plan.n, n_ramp=plan.n_ramp,
+                              n_hold=plan.n_hold, n_scan=plan.n_scan, duration_s=plan.duration_s, from_um=plan.y0)
+
+    def _cmd_stop(self, p: dict) -> dict:
+        cy = self.cycle
+        what = cy.player.abort("stop command", cy.seq)
+        return proto.ok_reply("stop", stopped=what, y_d_um=cy.player.ref)
+
+    # ---- the stage and the loop -----------------------------------------------------------------------------------
+    def _cmd_set_load(self, p: dict) -> dict:
+        self.cycle.hal.set_load(p["load_g"])  # validated: the driver declares CAP_SETTABLE_LOAD (protocol.Bounds)
+        return proto.ok_reply("set_load", load_g=self.true_load())
+
+    def _cmd_reset_fault(self, p: dict) -> dict:
+        cy = self.cycle
+        y = cy.y
+        lo, hi = cy.faults.lo, cy.faults.hi
+        if not (lo <= y <= hi):
+            raise ProtocolError(f"reset_fault: the measurement y={y!r} um is still outside [{lo:g}, {hi:g}] um")
+        old = cy.reset_fault()
+        return proto.ok_reply("reset_fault", cleared=old, y_um=y)
+
+    def _cmd_reset_stats(self, p: dict) -> dict:
+        self.timing.reset()
+        return proto.ok_reply("reset_stats")
+
+    def _cmd_shutdown(self, p: dict) -> dict:
+        self.shutdown_requested = True
+        return proto.ok_reply("shutdown", ramp_to_safe_s=self.cycle.ramp_n * self.cycle.ts_s)
+
+
+def static_status(cfg, driver: str, rt_steps: list, endpoints: dict, bounds: proto.Bounds) -> dict:
+    """The parts of status that do not change once the loop runs (packed once)."""
+    return dict(version=proto.PROTOCOL_VERSION, pid=os.getpid(), driver=driver, rt=[s.as_dict() for s in rt_steps],
+                warnings=[s.warning for s in rt_steps if s.warning], endpoints=endpoints, rate_hz=cfg.loop.rate_hz,
+                safe_u_v=float(cfg.hal.safe_u_v), ramp_um_s=bounds.ramp_um_s,
+                y_fault_um=[float(cfg.loop.y_fault_min_um), float(cfg.loop.y_fault_max_um)])

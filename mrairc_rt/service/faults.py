@@ -1,0 +1,137 @@
+"""Fault checks of the cycle, and the fault history.
+
+Checked every tick (RT path), in this order; the first that trips names the fault:
+
+* **window**: the measurement is outside ``[y_fault_min_um, y_fault_max_um]`` or not finite;
+* **clipped**: the reading sits on a rail of the sensor/ADC range (the converter clips there) for longer than
+  ``clip_s`` while the reference is not within ``clip_margin_um`` of that rail (a reference at the rail makes
+  a reading there plausible);
+* **stuck**: the reading has not changed at all for ``stuck_s`` while the drive moved by more than
+  ``stuck_drive_v`` (the actuator moved, the sensor did not);
+* after the controller's update: **diverged**, the tracking error beyond ``max_error_um`` for longer than
+  ``error_s``, or a non-finite gain or drive.
+
+Exceptions from ``read``/``write`` and anything else raised in the cycle are faults too (the cycle catches
+them). Adding a check: a counter and a test in ``check_pre``/``check_post``, its thresholds in
+``config.FaultConfig``, a test (DEVELOPERS.md).
+
+``FaultLog`` keeps the active fault and a bounded history (``HISTORY``) for ``status``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+HISTORY = 32
+#: check results: OK, or which check tripped
+OK, WINDOW, CLIPPED, STUCK, DIVERGED, NON_FINITE = 0, 1, 2, 3, 4, 5
+_INF = math.inf
+
+
+class FaultMonitor:
+    """Thresholds (in samples) and counters of the per-tick checks."""
+
+    __slots__ = ("lo", "hi", "rail_lo", "rail_hi", "clip_n", "clip_margin", "stuck_n", "stuck_du", "err_max",
+                 "err_n", "n_clip", "n_stuck", "n_err", "y_prev", "u_ref", "clip_events", "window_text")
+
+    def __init__(self, y_min_um: float, y_max_um: float, rail_lo_um: float, rail_hi_um: float, *,
+                 clip_samples: int = 50, clip_margin_um: float = 0.5, stuck_samples: int = 200,
+                 stuck_drive_v: float = 1.0, max_error_um: float = math.inf, error_samples: int = 0) -> None:
+        self.lo, self.hi = float(y_min_um), float(y_max_um)
+        self.rail_lo, self.rail_hi = float(rail_lo_um), float(rail_hi_um)
+        self.clip_n = int(clip_samples)
+        self.clip_margin = float(clip_margin_um)
+        self.stuck_n = int(stuck_samples)
+        self.stuck_du = float(stuck_drive_v)
+        self.err_max = float(max_error_um)
+        self.err_n = int(error_samples)
+        self.window_text = f"[{self.lo:g}, {self.hi:g}] um"
+        self.clip_events = 0  # samples on a rail (for status)
+        self.reset(math.nan, 0.0)
+
+    def reset(self, y_um: float, u_v: float) -> None:
+        """Counters cleared, from a measurement ``y_um`` with the drive at ``u_v`` (start, reset_fault)."""
+        self.n_clip = 0
+        self.n_stuck = 0
+        self.n_err = 0
+        self.y_prev = y_um
+        self.u_ref = u_v
+
+    def check_pre(self, y: float, r: float, u_last: float) -> int:
+        """RT path. The measurement ``y`` (with the reference ``r`` and the drive last written): ``OK`` or the
+        code of the fault (``describe`` says it in words, off the RT path)."""
+        if not (self.lo <= y <= self.hi):  # also NaN
+            return WINDOW
+        if y <= self.rail_lo or y >= self.rail_hi:
+            self.clip_events += 1
+            rail = self.rail_lo if y <= self.rail_lo else self.rail_hi
+            if -self.clip_margin < r - rail < self.clip_margin:
+                self.n_clip = 0
+            else:
+                self.n_clip += 1
+                if self.n_clip > self.clip_n:
+                    return CLIPPED
+        else:
+            self.n_clip = 0
+        if y == self.y_prev:
+            self.n_stuck += 1
+            if self.n_stuck > self.stuck_n and not (-self.stuck_du < u_last - self.u_ref < self.stuck_du):
+                return STUCK
+        else:
+            self.n_stuck = 0
+            self.y_prev = y
+            self.u_ref = u_last
+        return OK
+
+    def check_post(self, e2: float, kd: float, kt: float, u: float) -> int:
+        """RT path. After the controller's update: divergence of the tracking error, non-finite gains/drive."""
+        if not (-self.err_max < e2 < self.err_max):  # also NaN
+            self.n_err += 1
+            if self.n_err > self.err_n:
+                return DIVERGED
+        else:
+            self.n_err = 0
+        if not (-_INF < kd + kt + u < _INF):
+            return NON_FINITE
+        return OK
+
+    def describe(self, code: int, y: float, r: float, u: float, e2: float, kd: float, kt: float) -> str:
+        """The fault ``code`` in words, with the values that tripped it (called once, when it trips)."""
+        if code == WINDOW:
+            return f"measurement y={y!r} um outside {self.window_text}"
+        if code == CLIPPED:
+            rail = self.rail_lo if y <= self.rail_lo else self.rail_hi
+            return (f"sensor clipped: the reading sat at the {rail:g} um rail for {self.n_clip} samples while the "
+                    f"reference was {r:.6g} um")
+        if code == STUCK:
+            return (f"sensor stuck: the reading stayed at {y!r} um for {self.n_stuck} samples while the drive "
+                    f"moved from {self.u_ref:.4g} V to {u:.4g} V")
+        if code == DIVERGED:
+            return f"tracking error diverged: |y_d - y| = {abs(e2):.4g} um > {self.err_max:g} um"
+        return f"non-finite controller output (kd={kd!r}, kt={kt!r}, u={u!r})"
+
+
+class FaultLog:
+    """The active fault and the most recent ones (bounded)."""
+
+    def __init__(self, history: int = HISTORY) -> None:
+        self.active: dict | None = None
+        self.history: deque[dict] = deque(maxlen=history)
+        self.count = 0
+
+    def enter(self, record: dict) -> None:
+        self.active = record
+        self.history.append(record)
+        self.count += 1
+
+    def clear(self, t_s: float, seq: int) -> dict | None:
+        old = self.active
+        if old is not None:
+            old["cleared_t_s"] = t_s
+            old["cleared_seq"] = seq
+        self.active = None
+        return old
+
+    def as_status(self) -> dict:
+        return {"count": self.count, "history": list(self.history)}

@@ -1,0 +1,155 @@
+"""The command service, sans-I/O: handlers against a loop ticked by hand (no sockets, no daemon)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mrairc_rt import protocol as proto
+from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S
+from mrairc_rt.service.timing import run_steps
+
+
+def _steps(g) -> tuple[int, object]:
+    n = 0
+    while True:
+        try:
+            next(g)
+        except StopIteration as e:
+            return n, e.value
+        n += 1
+
+
+def test_status_answers_at_once_from_the_percentile_cache(make_loop):
+    loop = make_loop()
+    t, svc = loop.timing, loop.commands
+    t.reset()
+    for v in range(1000, 101_000, 1000):  # 1..100 us
+        t.late.add(v)
+        t.compute.add(2 * v)
+    # the cache was computed on empty histograms: those two are recomputed first, one step each, then the map
+    # (one step) and its encoding
+    n, raw = _steps(svc.handle([proto.encode_request("status")]))
+    assert n == 3 and isinstance(raw, bytes)
+    st = proto.decode_message(raw)
+    assert st["ok"] and st["cmd"] == "status" and st["version"] == proto.PROTOCOL_VERSION
+    assert st["law"] == "mmst" and "load_est_g" in st and st["controller"] == "mrairc"
+    exact = t.late.summary_us()
+    assert st["timing"]["late_p50_us"] == exact["p50"] and st["timing"]["late_max_us"] == 100.0
+    # now the cache stands: one step, and new samples show in counts/max at once, in percentiles after a refresh
+    t.late.add(500_000)
+    n, raw = _steps(svc.handle([proto.encode_request("status")]))
+    tm = proto.decode_message(raw)["timing"]
+    assert n == 1 and tm["late_max_us"] == 500.0 and tm["late_p50_us"] == exact["p50"]
+    for _ in range(len(t.hists)):  # what the loop does in spare time, one histogram per step
+        t.refresh_step()
+    tm = loop.call("status")["timing"]
+    exact = t.late.summary_us()
+    assert tm["late_p50_us"] == exact["p50"] and tm["late_p99_us"] == exact["p99"]
+    assert tm["compute_p99_us"] == t.compute.summary_us()["p99"]
+    full = loop.call("status", fresh=True)
+    assert set(full) == set(st)  # the quick reply has every field of the full one
+    st2 = loop.call("status", fresh=True, histograms=True)
+    assert st2["timing"]["late_p50_us"] == exact["p50"]
+    assert st2["histograms"]["late_ns"] == [[k, v] for k, v in t.late.sparse().items()]
+    t.reset()
+    assert loop.call("status")["timing"]["late_p50_us"] is None
+
+
+def test_controller_switch_rebinds_the_tick_bumplessly(make_loop):
+    loop = make_loop()
+    loop.ticks(200)
+    u_before = loop.cycle.u
+    r = loop.call("set_controller", controller="irc")
+    assert r["ok"] and r["changed"] and r["previous"] == "mrairc" and loop.cycle.ctrl.name == "irc"
+    loop.ticks(1)
+    assert loop.rows.cols["kd"][loop.rows.n - 1] == loop.cycle.ctrls.by_name["irc"].kd  # the tick runs IRC now
+    assert abs(loop.cycle.u - u_before) < 1e-3  # gains sit in front of the integrators: no bump
+    assert loop.call("set_controller", controller="irc")["changed"] is False
+
+
+def test_a_slow_ramp_is_refused_not_precomputed(make_loop):
+    # issue 11, defect 1: ramp_um_s 1e-3 over 10 um is a 4.4 Ms move; it is refused (the whole trajectory,
+    # ramp included, must fit MAX_TRAJECTORY_S) and nothing changes
+    loop = make_loop()
+    for cmd, p in (("set_setpoint", {"y_um": 10.0, "ramp_um_s": 1e-3}),
+                   ("start_scan", {"offset_um": 10.0, "ramp_um_s": 1e-3})):
+        r = loop.call(cmd, **p)
+        assert r["ok"] is False and "more than the limit" in r["error"] and "ramp_um_s" in r["error"], r
+        assert loop.player.kind is None and loop.player.scan is None
+    r = loop.call("set_setpoint", y_um=10.0, ramp_um_s=50.0)
+    assert r["ok"] and 0 < r["duration_s"] <= MAX_TRAJECTORY_S
+
+
+def test_scan_plays_per_tick_and_finishes(make_loop):
+    loop = make_loop(**{"controller": {"initial": "irc"}})
+    r = loop.call("start_scan", freq_hz=50.0, amplitude_um=1.0, offset_um=0.5, periods=2.0, hold_s=0.01,
+                  ramp_um_s=100.0)
+    assert r["ok"] and r["n_hold"] == 100 and r["n_scan"] == 400
+    assert loop.call("start_scan")["error"] == "start_scan: a scan is running; send stop first"
+    loop.ticks(r["samples"])
+    assert loop.player.done
+    sc, yd, y = loop.player.finish(loop.cycle.seq, {})
+    assert sc["scan_id"] == r["scan_id"] and len(yd) == len(y) > 0 and loop.player.scan is None
+    assert loop.call("status")["mode"] == "hold"
+
+
+def test_stop_aborts_with_an_event_and_keeps_the_reference(make_loop):
+    loop = make_loop()
+    r = loop.call("start_scan", periods=5.0)
+    loop.ticks(500)
+    ref = loop.player.ref
+    s = loop.call("stop")
+    assert s["stopped"] == "scan" and s["y_d_um"] == ref
+    ev = [e for e in loop.events if e["event"] == "scan_aborted"]
+    assert len(ev) == 1 and ev[0]["scan_id"] == r["scan_id"] and ev[0]["reason"] == "stop command"
+
+
+def test_set_load_and_fault_reset_flow(make_loop):
+    loop = make_loop(loop={"y_fault_max_um": 3.0})
+    assert loop.call("set_load", load_g=200.0)["load_g"] == 200.0
+    loop.call("set_setpoint", y_um=2.99, ramp_um_s=500.0)
+    loop.ticks(3000)  # the overshoot of the move leaves the window: fault
+    st = loop.call("status")
+    assert st["state"] == "fault" and "outside" in st["fault"]["reason"] and st["u_v"] == 0.0
+    assert st["faults"]["count"] == 1 and st["faults"]["history"][0]["reason"] == st["fault"]["reason"]
+    r = loop.call("set_setpoint", y_um=1.0)
+    assert r["ok"] is False and "reset_fault" in r["error"]
+    loop.ticks(5000)  # safe output: the stage comes back to rest near 0 um
+    r = loop.call("reset_fault")
+    assert r["ok"] and r["cleared"]["reason"] == st["fault"]["reason"]
+    st = loop.call("status")
+    assert st["state"] == "run" and st["fault"] is None and st["faults"]["count"] == 1
+    assert [e["event"] for e in loop.events if e["event"].startswith("fault")] == ["fault", "fault_cleared"]
+
+
+def test_gains_and_adaptation(make_loop):
+    loop = make_loop()
+    r = loop.call("set_gains", gamma_d=-1e9)
+    assert r["ok"] and r["gamma_d"] == -1e9
+    r = loop.call("set_gains", kd=19000.0, kt=1900.0)
+    assert r["ok"] is False and ("stable" in r["error"] or "bounds" in r["error"])
+    assert loop.call("adapt", mode="freeze")["adapting"] is False
+    assert loop.call("adapt", mode="run")["adapting"] is True
+    assert loop.call("adapt", mode="reset")["ok"]
+
+
+def test_shutdown_sets_the_flag(make_loop):
+    loop = make_loop()
+    r = loop.call("shutdown")
+    assert r["ok"] and loop.commands.shutdown_requested
+    assert r["ramp_to_safe_s"] == pytest.approx(loop.cfg.loop.ramp_to_safe_s)
+
+
+def test_errors_change_nothing(make_loop):
+    loop = make_loop()
+    before = loop.call("status")
+    for raw in ([b"\xc1"], [proto.encode_request("nope")], [proto.encode_request("status"), b"x"],
+                [proto.encode_request("set_load", load_g=math.inf)]):
+        r = loop.commands.handle(raw)
+        assert isinstance(r, dict) and r["ok"] is False
+    after = loop.call("status")
+    for k in ("state", "mode", "controller", "kd", "kt", "load_g", "y_d_um", "scan"):
+        assert after[k] == before[k], k
+    assert loop.commands.errors == 4
