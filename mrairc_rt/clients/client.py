@@ -14,6 +14,7 @@ socket is then rebuilt, so the client stays usable).
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -24,6 +25,56 @@ from mrairc_rt import protocol as proto
 
 DEFAULT_COMMAND_ENDPOINT = "tcp://127.0.0.1:5555"
 DEFAULT_TELEMETRY_ENDPOINT = "tcp://127.0.0.1:5556"
+
+
+#: ``transport://address`` as ZeroMQ takes it for ``connect``; tcp needs ``HOST:PORT`` (a port number: a client
+#: cannot connect to a wildcard)
+_ENDPOINT = re.compile(r"^(?P<transport>[a-z]+)://(?P<address>.+)$")
+_TCP_ADDRESS = re.compile(r"^(?P<host>\[[0-9A-Fa-f:.]+\]|[^:\[\]/\s]+):(?P<port>[0-9]{1,5})$")
+_TRANSPORTS = ("tcp", "ipc", "inproc", "ws", "wss", "pgm", "epgm", "udp", "vmci")
+
+
+class EndpointError(ValueError):
+    """An endpoint ZeroMQ would refuse (``localhost:5555`` without ``tcp://``, a port out of range, ...)."""
+
+
+def check_endpoint(endpoint, what: str = "endpoint") -> str:
+    """``endpoint`` if it is one a client can connect to, else EndpointError naming ``what`` (e.g. the flag) and
+    showing the expected form. Checked before any socket exists, so nothing is left open (ZeroMQ itself answers
+    a malformed address with a bare ``Invalid argument`` and leaves the socket to block the context's term)."""
+    hint = "a ZeroMQ endpoint such as tcp://127.0.0.1:5555"
+    if not isinstance(endpoint, str) or not endpoint.strip():
+        raise EndpointError(f"{what} must be {hint}, got {endpoint!r}")
+    m = _ENDPOINT.match(endpoint)
+    if m is None:
+        fix = f" (did you mean tcp://{endpoint}?)" if _TCP_ADDRESS.match(endpoint) else ""
+        raise EndpointError(f"{what} must be {hint}, got {endpoint!r}{fix}")
+    transport = m["transport"]
+    if transport not in _TRANSPORTS:
+        raise EndpointError(f"{what}: unknown transport {transport!r} in {endpoint!r} (ZeroMQ knows "
+                            f"{', '.join(_TRANSPORTS)}); expected {hint}")
+    if transport == "tcp":
+        a = _TCP_ADDRESS.match(m["address"])
+        if a is None:
+            raise EndpointError(f"{what}: {endpoint!r} is not tcp://HOST:PORT with a port number; expected {hint}")
+        if not 1 <= int(a["port"]) <= 65535:
+            raise EndpointError(f"{what}: port {a['port']} in {endpoint!r} is out of range (1-65535)")
+    return endpoint
+
+
+def _connect(ctx: zmq.Context, kind: int, endpoint: str, options: tuple = ()) -> zmq.Socket:
+    """A socket of ``kind`` connected to ``endpoint``; closed again (LINGER 0) if anything fails, so a failed
+    connect never leaves a socket behind that would block ``ctx.term()``."""
+    s = ctx.socket(kind)
+    try:
+        s.setsockopt(zmq.LINGER, 0)
+        for opt, val in options:
+            s.setsockopt(opt, val)
+        s.connect(endpoint)
+    except BaseException:
+        s.close(0)
+        raise
+    return s
 
 
 class DaemonError(RuntimeError):
@@ -42,8 +93,10 @@ class DaemonTimeout(DaemonError, TimeoutError):
 class Client:
     def __init__(self, command_endpoint: str = DEFAULT_COMMAND_ENDPOINT, timeout: float = 2.0,
                  context: zmq.Context | None = None) -> None:
-        self.endpoint = command_endpoint
+        self.endpoint = check_endpoint(command_endpoint, "command endpoint")
         self.timeout = float(timeout)
+        if not (self.timeout > 0 and self.timeout < float("inf")):
+            raise ValueError(f"timeout must be a finite number of seconds > 0, got {timeout!r}")
         self._own_ctx = context is None
         self.ctx = context or zmq.Context()
         self._sock: zmq.Socket | None = None
@@ -51,10 +104,7 @@ class Client:
     # ---- plumbing -------------------------------------------------------------------------------------
     def _socket(self) -> zmq.Socket:
         if self._sock is None:
-            s = self.ctx.socket(zmq.REQ)
-            s.setsockopt(zmq.LINGER, 0)
-            s.connect(self.endpoint)
-            self._sock = s
+            self._sock = _connect(self.ctx, zmq.REQ, self.endpoint)
         return self._sock
 
     def _reset(self) -> None:
@@ -82,14 +132,17 @@ class Client:
         return reply
 
     def wait_ready(self, timeout: float = 30.0) -> dict:
-        """Poll ``status`` until the daemon answers (e.g. right after starting it)."""
+        """Poll ``status`` until the daemon answers (e.g. right after starting it); DaemonTimeout after
+        ``timeout`` seconds in all, saying so (not the last poll's remainder)."""
         t_end = time.monotonic() + timeout
         while True:
+            left = t_end - time.monotonic()
+            if left <= 0:
+                raise DaemonTimeout(f"no reply from {self.endpoint} within {timeout:g} s", "status")
             try:
-                return self.status(timeout=min(1.0, max(0.05, t_end - time.monotonic())))
+                return self.status(timeout=min(1.0, left))
             except DaemonTimeout:
-                if time.monotonic() >= t_end:
-                    raise
+                continue
 
     # ---- commands ---------------------------------------------------------------------------------------
     def status(self, histograms: bool = False, timeout: float | None = None) -> dict:
@@ -130,9 +183,11 @@ class Client:
         return self.request("shutdown")
 
     def close(self) -> None:
+        """Close the socket (LINGER 0: unsent requests are dropped) and, if the client made it, the context.
+        Never blocks."""
         self._reset()
-        if self._own_ctx:
-            self.ctx.term()
+        if self._own_ctx and not self.ctx.closed:
+            self.ctx.destroy(linger=0)
 
     def __enter__(self) -> "Client":
         return self
@@ -148,16 +203,16 @@ class TelemetrySubscriber:
     def __init__(self, endpoint: str = DEFAULT_TELEMETRY_ENDPOINT,
                  topics: tuple[bytes, ...] = proto.TOPICS, context: zmq.Context | None = None,
                  rcvhwm: int = 200000) -> None:
-        self.endpoint = endpoint
+        self.endpoint = check_endpoint(endpoint, "telemetry endpoint")
         self._own_ctx = context is None
         self.ctx = context or zmq.Context()
-        s = self.ctx.socket(zmq.SUB)
-        s.setsockopt(zmq.LINGER, 0)
-        s.setsockopt(zmq.RCVHWM, rcvhwm)
-        for t in topics:
-            s.setsockopt(zmq.SUBSCRIBE, t)
-        s.connect(endpoint)
-        self.sock = s
+        try:
+            self.sock = _connect(self.ctx, zmq.SUB, endpoint,
+                                 ((zmq.RCVHWM, rcvhwm),) + tuple((zmq.SUBSCRIBE, t) for t in topics))
+        except BaseException:
+            if self._own_ctx:
+                self.ctx.destroy(linger=0)
+            raise
         self.seq = proto.SeqTracker()
         self.events: list[dict] = []
         self.stats: list[dict] = []
@@ -203,9 +258,10 @@ class TelemetrySubscriber:
         raise TimeoutError(f"no telemetry from {self.endpoint} within {timeout:g} s")
 
     def close(self) -> None:
+        """Close the socket (LINGER 0) and, if the subscriber made it, the context. Never blocks."""
         self.sock.close(0)
-        if self._own_ctx:
-            self.ctx.term()
+        if self._own_ctx and not self.ctx.closed:
+            self.ctx.destroy(linger=0)
 
     def __enter__(self) -> "TelemetrySubscriber":
         return self
