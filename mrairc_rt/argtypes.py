@@ -20,9 +20,52 @@ def _json(obj) -> str:
     return json.dumps(fix(obj), indent=2)
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """``argparse.ArgumentDefaultsHelpFormatter`` without the noise: "(default: X)" is added to an option's help
+    unless its default is None/False/SUPPRESS (nothing to show) or the help already says "default"."""
+
+    def _get_help_string(self, action):
+        help_ = action.help or ""
+        d = action.default
+        if (d is None or d is False or d is argparse.SUPPRESS or d == [] or "default" in help_
+                or not action.option_strings or isinstance(action, argparse._VersionAction)):
+            return help_
+        return (help_ + " " if help_ else "") + "(default: %(default)s)"
+
+
+class RawDefaultsHelpFormatter(argparse.RawDescriptionHelpFormatter, DefaultsHelpFormatter):
+    """DefaultsHelpFormatter that keeps the description's and epilog's own line breaks (a module docstring)."""
+
+
+def _float(name, s) -> float:
+    try:
+        return float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+
+
+def _number(name):
+    """Any finite number; the error names the flag (``--gamma-d must be a number, got 'abc'``)."""
+    def conv(s):
+        v = _float(name, s)
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {s!r}")
+        return v
+    return conv
+
+
+def _integer(name):
+    def conv(s):
+        try:
+            return int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+    return conv
+
+
 def _positive(name):
     def conv(s):
-        v = float(s)
+        v = _float(name, s)
         if not (math.isfinite(v) and v > 0):
             raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {s!r}")
         return v
@@ -31,7 +74,7 @@ def _positive(name):
 
 def _nonneg(name):
     def conv(s):
-        v = float(s)
+        v = _float(name, s)
         if not (math.isfinite(v) and v >= 0):
             raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, got {s!r}")
         return v
@@ -41,6 +84,10 @@ def _nonneg(name):
 def _load_step(s: str) -> tuple[float, float]:
     try:
         t, g = s.split(":")
-        return float(t), float(g)
+        t, g = float(t), float(g)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G, e.g. 0.6:1000; got {s!r}") from None
+    if not (math.isfinite(t) and math.isfinite(g) and t >= 0 and g >= 0):
+        raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G with T_S >= 0 and LOAD_G >= 0 (finite); "
+                                         f"got {s!r}")
+    return t, g

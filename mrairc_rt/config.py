@@ -281,16 +281,62 @@ class Config(Strict):
         return 1.0 / self.loop.rate_hz
 
 
-def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Load and validate a YAML config (default: configs/default.yaml); ``overrides`` is a nested dict
-    merged over the file before validation."""
-    p = Path(path) if path is not None else config_dir() / "default.yaml"
+class ConfigError(ValueError):
+    """A config file that cannot be read as YAML, or whose top level is not a mapping (the message names the
+    file, and for a syntax error the line and column)."""
+
+
+def resolve_config_path(path: str | Path | None) -> Path:
+    """The file ``path`` names: the default config for None; an existing path as given; else a bare file name
+    (no directory part) in the configs directory (``config_dir()``), with ``.yaml`` added when it has no
+    suffix, so ``--config dspace-emulated.yaml`` (or ``dspace-emulated``) works from any directory and in a
+    wheel install. FileNotFoundError lists the shipped configs when nothing matches."""
+    if path is None:
+        return config_dir() / "default.yaml"
+    p = Path(path).expanduser()
+    if p.is_file():
+        return p
+    if p.parent == Path(".") and not p.is_absolute():
+        try:
+            d = config_dir()
+        except FileNotFoundError:
+            d = None
+        if d is not None:
+            for name in (p.name, p.name + ".yaml") if not p.suffix else (p.name,):
+                if (d / name).is_file():
+                    return d / name
+            shipped = ", ".join(sorted(q.name for q in d.glob("*.yaml")))
+            raise FileNotFoundError(f"config file not found: {path} (neither here nor in the configs directory "
+                                    f"{d}, which has: {shipped})")
+    raise FileNotFoundError(f"config file not found: {p}")
+
+
+def _read_yaml(p: Path):
     try:
-        data = yaml.safe_load(p.read_text()) or {}
+        text = p.read_text()
     except FileNotFoundError:
         raise FileNotFoundError(f"config file not found: {p}") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: cannot be read as a config file ({e})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = " ".join(x for x in (getattr(e, "context", None), getattr(e, "problem", None)) if x) or str(e)
+        raise ConfigError(f"{p}{where}: YAML syntax error: {what}") from None
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+    """Load and validate a YAML config (default: default.yaml in the configs directory; a bare file name is
+    looked up there too, ``resolve_config_path``); ``overrides`` is a nested dict merged over the file before
+    validation. Errors are ValueError (ConfigError naming the file, line and column for bad YAML; pydantic's
+    ValidationError naming the field) or FileNotFoundError."""
+    p = resolve_config_path(path)
+    data = _read_yaml(p)
+    data = {} if data is None else data
     if not isinstance(data, dict):
-        raise ValueError(f"{p}: top level must be a mapping")
+        raise ConfigError(f"{p}: top level must be a mapping")
     if overrides:
         data = _merge(data, overrides)
     return Config.model_validate(data)
