@@ -22,6 +22,8 @@ COMMANDS = (
      "add_arguments", "main"),
     ("daemon", "mrairc_rt.service.daemon", "the 10 kHz controller daemon", "add_arguments", "main"),
     ("record", "mrairc_rt.clients.recorder", "record the telemetry stream", "add_arguments", "main"),
+    ("export", "mrairc_rt.clients.export", "convert a recording to HDF5 (NeXus-like), NPZ or CSV, streaming",
+     "add_arguments", "main"),
 )
 BENCH = (
     ("sim", "mrairc_rt.study.bench_sim", "controller + emulator cost per tick, and the reproduction's wall time"),
@@ -36,10 +38,15 @@ def _delegate(module: str, fn: str):
 
 
 def _add(sub, name: str, module: str, help_: str, add: str = "add_arguments", main: str = "main") -> None:
-    p = sub.add_parser(name, help=help_, description=help_)
+    from mrairc_rt.argtypes import DefaultsHelpFormatter  # noqa: PLC0415
+
+    # every option's default is shown in --help (DefaultsHelpFormatter: unless None/False or already said)
+    p = sub.add_parser(name, help=help_, description=help_, formatter_class=DefaultsHelpFormatter)
     getattr(importlib.import_module(module), add)(p)
     if "--config" not in p._option_string_actions:
-        p.add_argument("--config", default=None, metavar="FILE", help="YAML config (default configs/default.yaml)")
+        p.add_argument("--config", default=None, metavar="FILE",
+                       help="YAML config: a path, or the name of a file in the configs directory, e.g. "
+                            "dspace-emulated.yaml (default: default.yaml there)")
     p.set_defaults(fn=_delegate(module, main))
 
 
