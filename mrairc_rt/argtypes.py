@@ -81,13 +81,28 @@ def _nonneg(name):
     return conv
 
 
+def _endpoint(name):
+    """A ZeroMQ endpoint a client can connect to (``mrairc_rt.clients.client.check_endpoint``), checked when the
+    flag is parsed, so a malformed one is a usage error naming the flag, never a socket that hangs."""
+    def conv(s):
+        from mrairc_rt.clients.client import EndpointError, check_endpoint  # noqa: PLC0415
+
+        try:
+            return check_endpoint(s, name)
+        except EndpointError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return conv
+
+
 def _load_step(s: str) -> tuple[float, float]:
     try:
         t, g = s.split(":")
         t, g = float(t), float(g)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G, e.g. 0.6:1000; got {s!r}") from None
-    if not (math.isfinite(t) and math.isfinite(g) and t >= 0 and g >= 0):
-        raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G with T_S >= 0 and LOAD_G >= 0 (finite); "
-                                         f"got {s!r}")
+    from mrairc_rt.plant.family import MAX_LOAD_G  # noqa: PLC0415
+
+    if not (math.isfinite(t) and math.isfinite(g) and t >= 0 and 0 <= g <= MAX_LOAD_G):
+        raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G with T_S >= 0 s and LOAD_G in "
+                                         f"[0, {MAX_LOAD_G:g}] g; got {s!r}")
     return t, g
