@@ -321,10 +321,15 @@ def _read_yaml(p: Path):
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        what = " ".join(x for x in (getattr(e, "context", None), getattr(e, "problem", None)) if x) or str(e)
-        raise ConfigError(f"{p}{where}: YAML syntax error: {what}") from None
+        def at(mark) -> str:
+            return f"line {mark.line + 1}, column {mark.column + 1}"
+
+        pm, cm = getattr(e, "problem_mark", None), getattr(e, "context_mark", None)
+        problem, context = getattr(e, "problem", None), getattr(e, "context", None)
+        msg = f"{p}, {at(pm)}: YAML syntax error: {problem or e}" if pm is not None else f"{p}: YAML syntax error: {e}"
+        if context and cm is not None:
+            msg += f" ({context} that starts at {at(cm)})"
+        raise ConfigError(msg) from None
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:

@@ -16,6 +16,7 @@ from mrairc_rt.config import Config
 from mrairc_rt.control.irc import Irc
 from mrairc_rt.control.metrics import TrackingMetrics, scan_metrics
 from mrairc_rt.control.references import raster
+from mrairc_rt.plant.family import check_load_g
 
 
 @dataclass
@@ -134,12 +135,32 @@ class Scenario:
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        for name in ("load_g", "freq_hz", "amplitude_um", "offset_um", "hold_s", "scan_s", "kd0", "kt0", "gamma_d",
+                     "gamma_t", "noise_nm", "second_mode_hz"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+                raise ValueError(f"{name} must be a finite number, got {v!r}")
         if not (self.scan_s > 0 and self.hold_s >= 0 and self.freq_hz > 0 and self.amplitude_um >= 0):
             raise ValueError("need scan_s > 0, hold_s >= 0, freq_hz > 0, amplitude_um >= 0")
+        for step in self.load_steps:
+            t, g = step
+            if not (isinstance(t, (int, float)) and math.isfinite(t) and t >= 0):
+                raise ValueError(f"load step time must be a finite number >= 0 s, got {t!r}")
+            check_load_g(g)
 
     @property
     def periods(self) -> int:
         return max(self.min_periods, int(round(self.scan_s * self.freq_hz)))
+
+    @property
+    def raster_s(self) -> float:
+        """The raster's duration as run: whole periods, at least ``min_periods`` (may differ from ``scan_s``)."""
+        return self.periods / self.freq_hz
+
+    @property
+    def duration_s(self) -> float:
+        """Hold + raster, as run."""
+        return self.hold_s + self.raster_s
 
 
 #: what each adaptive study controller is: (law name or None = the configured law, parameter overrides,
@@ -208,30 +229,78 @@ def simulate(cfg: Config, sc: Scenario, built=None, y_d: np.ndarray | None = Non
 
 
 # ---- CLI: mrairc-rt simulate ---------------------------------------------------------------------------------------
+#: the longest run the CLI simulates (hold + raster): the daemon's own limit for a scan (protocol MAX_SCAN_S).
+#: The simulation keeps every sample of its log in memory, ~1.4 GB for 1000 s, so longer runs are refused up front.
+def _max_sim_s() -> float:
+    from mrairc_rt.protocol import MAX_SCAN_S  # noqa: PLC0415
+
+    return float(MAX_SCAN_S)
+
+
 def add_arguments(p) -> None:
-    from mrairc_rt.argtypes import _load_step, _nonneg, _positive  # noqa: PLC0415
+    from mrairc_rt.argtypes import _integer, _load_step, _nonneg, _number, _positive  # noqa: PLC0415
 
     p.add_argument("--controller", choices=CONTROLLERS, default="mrairc",
                    help="mrairc = the configured adaptive law (default MMST); mrairc-mit = the MIT-rule law with "
                         "normalisation and projection; mrairc-paper = Eqs. 15-16 as printed")
-    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0)
-    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0)
-    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0, help="peak-to-peak")
-    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0)
-    p.add_argument("--hold-s", type=_nonneg("--hold-s"), default=0.2)
-    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0, help="raster duration")
+    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0, help="the stage's load, g (0-1500)")
+    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0,
+                   help="raster frequency, Hz (at most a tenth of the loop rate, and 1000)")
+    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0, help="peak-to-peak, um")
+    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0,
+                   help="raster centre, um (the raster must stay in the reference range and within the drive's reach)")
+    p.add_argument("--hold-s", type=_nonneg("--hold-s"), default=0.2, help="hold at the offset before the raster, s")
+    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0,
+                   help=f"raster duration, s: rounded to whole periods, at least 5 periods; hold + raster <= "
+                        f"{_max_sim_s():g} s")
     p.add_argument("--kd0", type=_positive("--kd0"), default=None, help="initial kd (default Eq. 6)")
     p.add_argument("--kt0", type=_positive("--kt0"), default=None, help="initial kt (default config, 258)")
-    p.add_argument("--gamma-d", type=float, default=None)
-    p.add_argument("--gamma-t", type=float, default=None)
+    p.add_argument("--gamma-d", type=_number("--gamma-d"), default=None, help="adaptation gain (default: config)")
+    p.add_argument("--gamma-t", type=_number("--gamma-t"), default=None, help="adaptation gain (default: config)")
     p.add_argument("--noise-nm", type=_nonneg("--noise-nm"), default=None, help="sensor noise, nm RMS")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=_integer("--seed"), default=None, help="noise seed")
     p.add_argument("--quantize", action="store_true", default=None, help="16-bit DAC/ADC quantisation on")
     p.add_argument("--load-step", type=_load_step, action="append", default=[], metavar="T_S:LOAD_G",
-                   help="a live load change at T_S seconds (repeatable)")
+                   help="a live load change at T_S seconds from the start of the hold (repeatable; before the end)")
     p.add_argument("--second-mode-hz", type=_positive("--second-mode-hz"), default=None,
                    help="add an unmodelled second resonance to the stage at this frequency")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def check_scenario_flags(cfg: Config, sc: Scenario) -> dict:
+    """Refuse what ``simulate`` cannot run, naming the flag and the limit, before anything is allocated; returns
+    the run's plan (sample counts). Limits are the daemon's for a scan (protocol.Bounds)."""
+    from mrairc_rt.control.trajectory import hold_samples, scan_samples  # noqa: PLC0415
+    from mrairc_rt.protocol import Bounds  # noqa: PLC0415
+
+    b = Bounds.from_config(cfg)
+    ts = cfg.ts_s
+    if sc.freq_hz > b.freq_max_hz:
+        raise ValueError(f"--freq-hz must be <= {b.freq_max_hz:g} Hz (1000 Hz, and at most a tenth of the loop rate "
+                         f"{cfg.loop.rate_hz:g} Hz, as for the daemon's scans), got {sc.freq_hz:g}")
+    n_hold, n_raster = hold_samples(sc.hold_s, ts), scan_samples(sc.periods, sc.freq_hz, ts)
+    total_s = (n_hold + n_raster) * ts
+    limit = _max_sim_s()
+    if total_s > limit:
+        raise ValueError(f"--duration-s/--hold-s: the run would last {total_s:.6g} s (hold {sc.hold_s:g} s + raster "
+                         f"{sc.periods} periods at {sc.freq_hz:g} Hz = {sc.raster_s:.6g} s); the limit is {limit:g} s "
+                         f"(the daemon's longest scan; the simulation keeps every sample in memory)")
+    lo, hi = sc.offset_um - sc.amplitude_um / 2, sc.offset_um + sc.amplitude_um / 2
+    if lo < b.y_min_um or hi > b.y_max_um:
+        raise ValueError(f"--offset-um/--amplitude-um: the raster spans [{lo:g}, {hi:g}] um, outside the reference "
+                         f"range [{b.y_min_um:g}, {b.y_max_um:g}] um (the sensor range within the fault window)")
+    ch = cfg.hal.chain.spec()
+    for g in (sc.load_g, *(g for _, g in sc.load_steps)):
+        dc = cfg.stage.model_for(g).dc_gain
+        reach = ch.u_max_v * dc
+        if hi > reach:
+            raise ValueError(f"--offset-um/--amplitude-um: the raster's top ({hi:g} um) is beyond the stage's reach at "
+                             f"{g:g} g: {reach:.4g} um at the drive's maximum {ch.u_max_v:g} V ({dc:.4g} um/V)")
+    for t, g in sc.load_steps:
+        if t >= total_s:
+            raise ValueError(f"--load-step {t:g}:{g:g}: {t:g} s is not before the end of the run ({total_s:.6g} s = "
+                             f"hold {sc.hold_s:g} s + raster {sc.raster_s:.6g} s)")
+    return {"samples_hold": n_hold, "samples_raster": n_raster, "duration_s": total_s}
 
 
 def main(args) -> int:
@@ -246,12 +315,23 @@ def main(args) -> int:
                   scan_s=args.duration_s, kd0=args.kd0, kt0=args.kt0, gamma_d=args.gamma_d, gamma_t=args.gamma_t,
                   noise_nm=args.noise_nm, seed=args.seed, quantize=args.quantize,
                   load_steps=tuple(args.load_step), second_mode_hz=args.second_mode_hz)
+    plan = check_scenario_flags(cfg, sc)
     t0 = time.perf_counter()
     out, _ = simulate(cfg, sc)
-    out["wall_s"] = time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    ts = cfg.ts_s
+    # what was run, honestly: the raster is whole periods (at least 5), so it can differ from --duration-s; times
+    # are sample counts x ts, rounded to 1 ns for presentation (0.7, not 0.7000000000000001)
+    out.update({"duration_s": round(out["duration_s"], 9), "hold_s": round(plan["samples_hold"] * ts, 9),
+                "raster_s": round(plan["samples_raster"] * ts, 9), "raster_s_requested": args.duration_s,
+                "raster_periods": sc.periods, "samples_hold": plan["samples_hold"],
+                "samples_raster": plan["samples_raster"], "wall_s": round(wall, 3)})
+    if abs(out["raster_s"] - args.duration_s) > ts / 2:
+        out["note"] = (f"the raster runs whole periods, at least {sc.min_periods}: --duration-s {args.duration_s:g} at "
+                       f"{sc.freq_hz:g} Hz gives {sc.periods} periods = {out['raster_s']:g} s")
     if args.json:
         print(_json(out))
     else:
         for k, v in out.items():
-            print(f"{k:>16}: {v}")
+            print(f"{k:>18}: {v}")
     return 0 if out["stable"] else 3
