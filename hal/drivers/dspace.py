@@ -184,7 +184,8 @@ class EmulatedBoard(BoardTransport):
 
 
 class MicroLabBoxBoard(BoardTransport):
-    """The real dSPACE MicroLabBox. Not implemented in this stub: ``open()`` always fails, and says why."""
+    """The real dSPACE MicroLabBox. Not implemented in this stub: ``open()`` always fails, and says at once that
+    only a real transport (not an installation step) would make it work."""
 
     name = "microlabbox"
 
@@ -208,18 +209,18 @@ class MicroLabBoxBoard(BoardTransport):
 
     def open(self) -> None:
         found = self.detect()
+        # say first what no installation step can fix: this build has no transport to the real board
+        stub = ("dSPACE board 'microlabbox' is not supported by this build: the driver is only a stub, with no "
+                "transport to the real MicroLabBox, so installing dSPACE's Python API will not make it work. Use "
+                "'hal: {dspace: {board: emulated}}' to run this driver on the emulated board, or implement a "
+                "BoardTransport over dSPACE's XIL API (ControlDesk XIL API / RTI-RTLib, e.g. module dspace.xil) in "
+                "hal/drivers/dspace.py.")
         if not found:
             raise BoardUnavailableError(
-                "dSPACE board 'microlabbox': no dSPACE installation found on this machine (neither of the "
-                f"Python modules {', '.join(DSPACE_MODULES)} is importable and {DSPACE_ENV} is not set). "
-                "Install dSPACE's Python API (ControlDesk XIL API / RTI-RTLib for the MicroLabBox, "
-                f"e.g. module dspace.xil), load the real-time application on the board and set {DSPACE_ENV} "
-                "to its platform name - or use 'hal: {dspace: {board: emulated}}' to run this driver on "
-                "the emulated board.")
-        raise BoardUnavailableError(
-            f"dSPACE board 'microlabbox': found {', '.join(found)}, but this build has only a driver stub: "
-            "no transport to the real MicroLabBox is implemented (implement a BoardTransport over the XIL "
-            "API in hal/dspace.py) - use 'hal: {dspace: {board: emulated}}' to run on the emulated board.")
+                f"{stub} (No dSPACE installation was found here either: neither of the Python modules "
+                f"{', '.join(DSPACE_MODULES)} is importable and {DSPACE_ENV} is not set; a real transport would "
+                f"need both, with the real-time application loaded on the board.)")
+        raise BoardUnavailableError(f"{stub} (Found {', '.join(found)}.)")
 
     def close(self) -> None:
         pass  # never opened

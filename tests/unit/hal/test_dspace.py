@@ -296,7 +296,10 @@ def test_microlabbox_fails_at_configure_with_instructions(monkeypatch):
     with pytest.raises(BoardUnavailableError) as ei:
         d.configure()
     msg = str(ei.value)
-    assert "Install" in msg and "Python API" in msg and "emulated" in msg
+    # the first error already says it is a stub that no installation fixes (not "install the API", then "a stub")
+    assert "only a stub" in msg and "installing dSPACE's Python API will not make it work" in msg
+    assert "emulated" in msg and "no dspace installation was found" in msg.lower()
+    assert msg.index("stub") < msg.index("installation was found")
     assert d.state is State.UNCONFIGURED
     d.close()
     assert d.state is State.CLOSED
@@ -305,8 +308,9 @@ def test_microlabbox_fails_at_configure_with_instructions(monkeypatch):
 def test_microlabbox_never_succeeds_silently(monkeypatch):
     monkeypatch.setenv(DSPACE_ENV, "MicroLabBox_lab1")
     d = make(board="microlabbox", activate=False)
-    with pytest.raises(BoardUnavailableError, match="emulated"):
+    with pytest.raises(BoardUnavailableError, match="emulated") as ei:
         d.configure()
+    assert "only a stub" in str(ei.value) and "MicroLabBox_lab1" in str(ei.value)
     assert d.state is State.UNCONFIGURED
 
 
