@@ -109,3 +109,21 @@ def test_crc_mismatch_inside_is_reported_as_corrupt(tmp_path):
     p.write_bytes(bytes(data))
     info = read_recording(str(p))["info"]
     assert info["corrupt"] and not info["torn_tail"] and info["blocks"] == 0
+
+
+def test_meta_record_is_read_and_files_without_it_still_read(tmp_path):
+    from mrairc_rt.clients.recorder import META_TOPIC, make_meta
+
+    p = tmp_path / "m.rec"
+    with RecordingWriter(str(p)) as w:
+        meta = make_meta(telemetry_endpoint="tcp://127.0.0.1:5556", topics=["tel"], command_endpoint=None,
+                         status={"controller": "irc", "timing": {"ticks": 3}}, args={"seconds": 1.0}, now=1.8e9)
+        w.write(META_TOPIC, msgpack.packb(meta, use_bin_type=True))
+        w.write("tel", _block(0, 10))
+    r = read_recording(str(p))
+    assert r["meta"]["status"] == {"controller": "irc", "timing": {"ticks": 3}}
+    assert r["meta"]["created_utc"] == "2027-01-15T08:00:00Z" and r["meta"]["recorder"]["args"] == {"seconds": 1.0}
+    assert r["info"]["records"] == 2 and r["info"]["samples"] == 10 and r["events"] == [] and r["stats"] == []
+    q = tmp_path / "old.rec"
+    _write(q, [0, 10])  # as the recorder wrote before the meta record existed
+    assert read_recording(str(q))["meta"] is None
