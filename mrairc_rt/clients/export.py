@@ -189,8 +189,15 @@ class _H5Writer(_Writer):
 
         self.h5py = h5py
         self.rows = min(H5_CHUNK_ROWS, max(1024, int(chunk_samples)))
-        self.f = h5py.File(path, "w")
+        # written once, front to back: a small chunk cache per dataset (the one being filled) keeps memory flat;
+        # HDF5's default, 1 MiB per dataset, fills up over ~20 min of recording for the per-block tables
+        self.f = h5py.File(path, "w", rdcc_nbytes=2 * H5_CHUNK_ROWS * 8)
         f = self.f
+        # and a capped metadata cache: HDF5's adaptive default (up to 32 MiB) grows with the chunk indexes, i.e.
+        # with the recording's length
+        mdc = f.id.get_mdc_config()
+        mdc.set_initial_size, mdc.initial_size, mdc.min_size, mdc.max_size = True, 1 << 20, 1 << 20, 4 << 20
+        f.id.set_mdc_config(mdc)
         f.attrs.update(NX_class="NXroot", default="entry", file_name=path.name.removesuffix(".part"),
                        file_time=time.strftime("%Y-%m-%dT%H:%M:%S%z"), creator=f"mrairc-rt export {__version__}",
                        source=str(source))
@@ -485,17 +492,19 @@ class _CsvWriter(_Writer):
                                 "columns": {CSV_NAMES[k]: {"units": u, "description": d}
                                             for k, (u, d) in COLUMN_INFO.items()}}) + "\n")
 
+    ROWS = 8192  # rows formatted at once: Python objects for them are the CSV writer's memory
+
     def telemetry(self, c: TelemetryChunk) -> None:
         n = np.asarray(c.blocks["n"], dtype=np.int64)
-        extra = [np.repeat(np.asarray([_block_value(k, v) for v in c.blocks[k]], dtype=object), n).tolist()
+        extra = [np.repeat(np.asarray([_block_value(k, v) for v in c.blocks[k]], dtype=object), n)
                  for k in ("controller", "law", "load_est_g")]
-        cols = [c.columns[k].tolist() for k in COLUMN_DTYPES] + extra
-        lines = []
-        for row in zip(*cols):
-            lines.append(",".join(["" if (type(x) is float and x != x) else repr(x) if type(x) is float
-                                   else str(x) for x in row]))
-        lines.append("")
-        self.f.write("\r\n".join(lines))
+        arrays = [c.columns[k] for k in COLUMN_DTYPES] + extra
+        for i in range(0, c.samples, self.ROWS):
+            cols = [a[i:i + self.ROWS].tolist() for a in arrays]
+            lines = [",".join(["" if (type(x) is float and x != x) else repr(x) if type(x) is float else str(x)
+                               for x in row]) for row in zip(*cols)]
+            lines.append("")
+            self.f.write("\r\n".join(lines))
         for row in c.gaps:
             self.side.write(_dumps({"kind": "gap", **dict(zip(GAP_FIELDS, row))}) + "\n")
 
