@@ -250,7 +250,7 @@ def read_recording(path: str) -> dict:
     in older files), and ``info``: records, blocks, samples, gaps (holes in the sequence), missing (samples
     lost in them), restarts, torn_tail (bool), torn_reason, torn_bytes (bytes after the last intact record),
     bytes_ok, corrupt (a bad record before the end)."""
-    rd = RecordingReader(path, chunk_samples=1 << 20)
+    rd = RecordingReader(path, chunk_samples=1 << 16)  # small chunks: the result is the only full-size copy
     parts: dict[str, list] = {k: [] for k in COLUMN_DTYPES}
     events, stats = [], []
     for item in rd:
@@ -261,7 +261,10 @@ def read_recording(path: str) -> dict:
             events.append(item.data)
         elif item.topic == "stats":
             stats.append(item.data)
-    out = {k: (np.concatenate(v) if v else np.zeros(0, dtype=COLUMN_DTYPES[k])) for k, v in parts.items()}
+    out = {}
+    for k, v in parts.items():
+        out[k] = v[0] if len(v) == 1 else np.concatenate(v) if v else np.zeros(0, dtype=COLUMN_DTYPES[k])
+        v.clear()  # free the chunks of this column before the next one is joined
     out["events"] = events
     out["stats"] = stats
     out["meta"] = rd.meta
