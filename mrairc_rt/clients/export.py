@@ -605,7 +605,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compression", choices=("gzip", "lzf"), default=None,
                    help="h5: per-dataset gzip or lzf; npz: gzip = zip deflate (default: none, fastest)")
     p.add_argument("--chunk-samples", type=_integer("--chunk-samples"), default=DEFAULT_CHUNK, metavar="N",
-                   help="samples per chunk read and written at once (the memory bound; HDF5 chunk size)")
+                   help="samples read and written at once (the memory bound; HDF5 chunks are at most 16384)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 

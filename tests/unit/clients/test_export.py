@@ -264,3 +264,28 @@ def test_unknown_topics_are_kept(tmp_path):
     with np.load(out) as z:
         assert list(z["other_topic"]) == ["future"] and json.loads(z["other_json"][0]) == {"x": 1}
         assert len(z["y"]) == 10
+
+
+@pytest.mark.parametrize("fmt,comp", [("npz", "gzip")] + ([("h5", "gzip"), ("h5", "lzf")] if ex._h5py_available() else []))
+def test_compressed_exports_hold_the_same_values(rec, tmp_path, fmt, comp):
+    p, _, exp = rec
+    out = tmp_path / f"c.{fmt}"
+    s = ex.export(p, fmt, out, compression=comp)
+    assert s["bytes_out"] < s["samples"] * 14 * 8  # smaller than the raw columns
+    if fmt == "npz":
+        with np.load(out) as z:
+            np.testing.assert_array_equal(z["y"], exp["y"])
+    else:
+        import h5py
+
+        with h5py.File(out) as f:
+            assert f["entry/telemetry/y"].compression == comp
+            np.testing.assert_array_equal(f["entry/telemetry/y"][...], exp["y"])
+
+
+def test_compression_that_does_not_apply_is_refused(rec, tmp_path, capsys):
+    p, _, _ = rec
+    assert cli_main(["export", str(p), "--to", "csv", "--compression", "gzip", "--out", str(tmp_path / "x.csv")]) == 2
+    assert "csv" in capsys.readouterr().err
+    assert cli_main(["export", str(p), "--to", "npz", "--compression", "lzf", "--out", str(tmp_path / "x.npz")]) == 2
+    assert "lzf" in capsys.readouterr().err and not list(tmp_path.iterdir())
