@@ -60,25 +60,7 @@ H5_CHUNK_ROWS = 16384
 #: units of a stats field, by its name's suffix (the codebase names units: _us, _ms, _s, _hz)
 _SUFFIX_UNITS = (("_us", "us"), ("_ms", "ms"), ("_s", "s"), ("_hz", "Hz"), ("_um", "um"), ("_g", "g"))
 
-_SEG = ", ".join(f"{k} {v}" for k, v in proto.SEG_NAMES.items())
-#: units (UDUNITS spelling; "1" = dimensionless) and descriptions of the sample columns (docs/protocol.md, "tel";
-#: the gains' units follow from the loop in control/discrete.py: u += Ts kd v, y_track += Ts kt e2)
-COLUMN_INFO = {
-    "seq": ("1", "sequence number of the sample (ticks since the loop started)"),
-    "t": ("s", "time since the loop started, at the start of the cycle"),
-    "y_d": ("um", "reference position"),
-    "y": ("um", "measured position"),
-    "u": ("V", "drive written (amplifier output)"),
-    "y_m1": ("um", "damping reference model output"),
-    "y_m2": ("um", "tracking reference model output"),
-    "kd": ("V/(um*s)", "damping gain of the active controller"),
-    "kt": ("1/s", "tracking gain of the active controller"),
-    "eps1": ("um", "model-following error y - y_m1"),
-    "eps2": ("um", "model-following error y - y_m2"),
-    "e2": ("um", "tracking error y_d - y"),
-    "seg": ("1", f"what produced the reference: {_SEG}"),
-    "scan": ("1", "id of the scan the sample belongs to (0 = none)"),
-}
+COLUMN_INFO = proto.COLUMN_INFO
 assert set(COLUMN_INFO) == set(COLUMN_DTYPES)
 #: per-block fields: (dtype, units, description); strings are stored as variable-length UTF-8
 BLOCK_INFO = {

@@ -307,15 +307,16 @@ def make_meta(*, telemetry_endpoint: str, topics: list[str], command_endpoint: s
 
 
 def _daemon_status(endpoint: str, timeout_s: float) -> tuple[dict | None, str | None]:
-    """The daemon's ``status`` reply, or (None, why not)."""
+    """The daemon's ``status`` reply with its whole configuration (``config`` command) under ``config``, or
+    (None, why not)."""
     from mrairc_rt.clients.client import Client, DaemonError  # noqa: PLC0415
 
     try:
         with Client(endpoint, timeout_s) as c:
-            st = c.status()
+            st = dict(c.status())
+            st["config"] = c.request("config")["config"]
     except DaemonError as e:
         return None, str(e)
-    st = dict(st)
     st.pop("ok", None)
     st.pop("cmd", None)
     return st, None

@@ -52,6 +52,7 @@ SPEC: dict[str, dict[str, P]] = {
     "set_load": {"load_g": P("number", True, lo=0.0, hi=1500.0, unit="g")},
     "reset_fault": {},
     "reset_stats": {},
+    "config": {},
     "shutdown": {},
 }
 
@@ -217,8 +218,8 @@ _EXTRA = {"set_gains": _v_set_gains, "set_setpoint": _v_set_setpoint, "start_sca
 ALLOWED = {
     "run": frozenset(COMMANDS) - {"reset_fault"},
     "fault": frozenset({"status", "reset_fault", "reset_stats", "stop", "shutdown", "set_controller",
-                        "set_gains", "adapt", "set_load"}),
-    "stopping": frozenset({"status"}),
+                        "set_gains", "adapt", "set_load", "config"}),
+    "stopping": frozenset({"status", "config"}),
 }
 
 

@@ -17,14 +17,15 @@ from hal.base import CAP_TRUE_LOAD
 from mrairc_rt import protocol as proto
 from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S, plan_move, plan_scan
 from mrairc_rt.protocol import ProtocolError
-from mrairc_rt.service.cycle import FAULT, RUN, Cycle
+from mrairc_rt.service.cycle import Cycle
 from mrairc_rt.service.timing import TimingStats
 
 
 class CommandService:
     def __init__(self, cycle: Cycle, timing: TimingStats, bounds: proto.Bounds, *, max_request_bytes: int,
-                 static: dict | None = None, live=None) -> None:
+                 static: dict | None = None, live=None, cfg=None) -> None:
         self.cycle = cycle
+        self.cfg = cfg  # the daemon's validated configuration (``config``)
         self.timing = timing
         self.bounds = bounds
         self.max_req = int(max_request_bytes)
@@ -215,6 +216,12 @@ class CommandService:
     def _cmd_reset_stats(self, p: dict) -> dict:
         self.timing.reset()
         return proto.ok_reply("reset_stats")
+
+    def _cmd_config(self, p: dict) -> dict:
+        """The daemon's whole validated configuration (as JSON-able values), e.g. for a recording's metadata."""
+        if self.cfg is None:
+            raise ProtocolError("config: this service was built without its configuration")
+        return proto.ok_reply("config", config=self.cfg.model_dump(mode="json"))
 
     def _cmd_shutdown(self, p: dict) -> dict:
         self.shutdown_requested = True

@@ -67,7 +67,7 @@ class Daemon:
                            ramp_to_safe_samples=round(cfg.loop.ramp_to_safe_s / cfg.ts_s), ts_s=cfg.ts_s,
                            clock_s=lambda: (time.perf_counter_ns() - self.t_start_ns) * 1e-9)
         self.bounds = proto.Bounds.from_config(cfg, CAP_SETTABLE_LOAD in self.hal.capabilities)
-        self.commands = CommandService(self.cycle, self.timing, self.bounds, live=self._live_status,
+        self.commands = CommandService(self.cycle, self.timing, self.bounds, live=self._live_status, cfg=cfg,
                                        max_request_bytes=min(proto.MAX_REQUEST_BYTES, cfg.zmq.max_message_bytes))
         self.rt_setup: rt.RtSetup | None = None
         self.rt_extra: list[rt.RtStep] = []

@@ -32,7 +32,7 @@ class Loop:
                            emit=self.events.append)
         self.timing = TimingStats()
         self.bounds = proto.Bounds.from_config(cfg, CAP_SETTABLE_LOAD in self.hal.capabilities)
-        self.commands = CommandService(self.cycle, self.timing, self.bounds, max_request_bytes=4096,
+        self.commands = CommandService(self.cycle, self.timing, self.bounds, max_request_bytes=4096, cfg=cfg,
                                        static={"version": proto.PROTOCOL_VERSION, "driver": cfg.hal.driver})
         y = self.hal.read()
         self.cycle.start(y, self.hal.applied_drive_v())

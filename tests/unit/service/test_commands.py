@@ -153,3 +153,13 @@ def test_errors_change_nothing(make_loop):
     for k in ("state", "mode", "controller", "kd", "kt", "load_g", "y_d_um", "scan"):
         assert after[k] == before[k], k
     assert loop.commands.errors == 4
+
+
+def test_config_returns_the_validated_configuration(make_loop):
+    loop = make_loop(loop={"y_fault_max_um": 80.0})
+    r = loop.call("config")
+    assert r["ok"] and r["config"]["loop"]["y_fault_max_um"] == 80.0
+    assert r["config"] == loop.cfg.model_dump(mode="json")
+    from mrairc_rt.config import Config
+
+    assert Config.model_validate(r["config"]) == loop.cfg  # round trip: what a recording stores is loadable
