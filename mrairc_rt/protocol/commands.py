@@ -77,6 +77,10 @@ class Bounds:
     scan_hold_s: float = 0.2
     ramp_um_s: float = DEFAULT_RAMP_UM_S
     max_scan_s: float = MAX_SCAN_S
+    #: the static reach of the drive: the positions the stage can hold with the drive inside its range, for every
+    #: load of the envelope (DC gain x drive range); a reference outside saturates the drive (a warning)
+    reach_min_um: float = -math.inf
+    reach_max_um: float = math.inf
 
     @classmethod
     def from_config(cls, cfg, settable_load: bool = True) -> "Bounds":
@@ -85,11 +89,22 @@ class Bounds:
 
         ch = cfg.hal.chain.spec()
         s = cfg.scan
+        dc = [cfg.stage.model_for(g).dc_gain for g in cfg.controller.limits.safe_set.loads_g]
         return cls(ts_s=cfg.ts_s, y_min_um=max(ch.y_min_um, cfg.loop.y_fault_min_um),
                    y_max_um=min(ch.y_max_um, cfg.loop.y_fault_max_um),
                    freq_max_hz=min(1000.0, cfg.loop.rate_hz / 10.0), load_max_g=MAX_LOAD_G,
-                   driver=cfg.hal.driver, settable_load=settable_load, scan_freq_hz=s.freq_hz, scan_amplitude_um=s.amplitude_um,
-                   scan_offset_um=s.offset_um, scan_periods=s.periods, scan_hold_s=s.hold_s)
+                   driver=cfg.hal.driver, settable_load=settable_load, scan_freq_hz=s.freq_hz,
+                   scan_amplitude_um=s.amplitude_um, scan_offset_um=s.offset_um, scan_periods=s.periods,
+                   scan_hold_s=s.hold_s, reach_min_um=max(g * ch.u_min_v for g in dc),
+                   reach_max_um=min(g * ch.u_max_v for g in dc))
+
+    def reach_warning(self, cmd: str, lo_um: float, hi_um: float) -> str | None:
+        """A warning when [lo, hi] leaves the drive's static reach (the drive will saturate), else None."""
+        if lo_um >= self.reach_min_um and hi_um <= self.reach_max_um:
+            return None
+        return (f"{cmd}: the reference spans [{lo_um:g}, {hi_um:g}] um but the drive holds the stage only within "
+                f"[{self.reach_min_um:.4g}, {self.reach_max_um:.4g}] um (DC gain x drive range, every load of the "
+                f"envelope): the drive will saturate there and the stage will not follow")
 
 
 def _check_param(cmd: str, name: str, spec: P, v):

@@ -32,6 +32,7 @@ class CommandService:
         self.static = dict(static or {})  # the fixed part of status (version, pid, driver, rt steps, ...)
         self._static_packed = proto.pack_map_items(self.static) if self.static else (b"", 0)
         self.live = live or (lambda: {})  # the daemon's own live status fields (telemetry, commands, ...)
+        self.saturation = None  # service.faults.SaturationMonitor (the daemon sets it)
         self.shutdown_requested = False
         self.handled = 0
         self.errors = 0
@@ -93,7 +94,8 @@ class CommandService:
             scan=None if sc is None else {k: sc[k] for k in ("scan_id", "state", "params")},
             last_scan=None if ls is None else {k: ls.get(k) for k in ("scan_id", "state", "metrics", "controller_end",
                                                                      "load_g")},
-            hal=cy.hal.info(), timing=timing, faults=cy.log.as_status())
+            hal=cy.hal.info(), timing=timing, faults=cy.log.as_status(),
+            saturation=None if self.saturation is None else self.saturation.as_status())
         d.update(self.live())
         d.update(self._gains())
         return d
@@ -177,8 +179,9 @@ class CommandService:
         self._check_duration("set_setpoint", plan)
         cy.player.abort("replaced by a new setpoint", cy.seq)  # the reference stays where it is
         cy.player.move(plan)
+        w = self.bounds.reach_warning("set_setpoint", p["y_um"], p["y_um"])
         return proto.ok_reply("set_setpoint", y_um=p["y_um"], from_um=plan.y0, ramp_um_s=p["ramp_um_s"],
-                              duration_s=plan.duration_s, samples=plan.n)
+                              duration_s=plan.duration_s, samples=plan.n, warnings=[w] if w else [])
 
     def _cmd_start_scan(self, p: dict) -> dict:
         cy = self.cycle
@@ -189,10 +192,14 @@ class CommandService:
         for c in cy.ctrls.by_name.values():  # e.g. the MMST law schedules its gains by scan frequency
             c.on_scan(p["freq_hz"])
         c = cy.ctrl
+        sat0 = 0 if self.saturation is None else self.saturation.samples
         sc = cy.player.start_scan(plan, p, cy.seq, {"controller_start": c.name, "kd_start": c.kd, "kt_start": c.kt,
-                                                    "load_g_start": self.true_load()})
+                                                    "load_g_start": self.true_load(), "saturated_at_start": sat0})
+        half = 0.5 * p["amplitude_um"]
+        w = self.bounds.reach_warning("start_scan", p["offset_um"] - half, p["offset_um"] + half)
         return proto.ok_reply("start_scan", scan_id=sc["scan_id"], params=p, samples=plan.n, n_ramp=plan.n_ramp,
-                              n_hold=plan.n_hold, n_scan=plan.n_scan, duration_s=plan.duration_s, from_um=plan.y0)
+                              n_hold=plan.n_hold, n_scan=plan.n_scan, duration_s=plan.duration_s, from_um=plan.y0,
+                              warnings=[w] if w else [])
 
     def _cmd_stop(self, p: dict) -> dict:
         cy = self.cycle

@@ -141,7 +141,7 @@ class Cycle:
                     code = pre(y, r, self.u)
                     if not code:
                         u = update(y, r)
-                        code = post(c.e2, c.kd, c.kt, u)
+                        code = post(c.e2, c.kd, c.kt, u, c.saturated)
                         seg = player.seg
                     if code:
                         u = self._fault(self.faults.describe(code, y, r, self.u, c.e2, c.kd, c.kt), y)

@@ -38,6 +38,7 @@ from mrairc_rt.service.clock import DeadlineClock
 from mrairc_rt.service.cmdsock import CommandSocket
 from mrairc_rt.service.commands import CommandService, static_status
 from mrairc_rt.service.cycle import ControllerSlot, Cycle, Rows
+from mrairc_rt.service.faults import SaturationMonitor
 from mrairc_rt.service.metrics_helper import MetricsWorker
 from mrairc_rt.service.player import Player
 from mrairc_rt.service.publisher import Publisher, block_bytes
@@ -72,6 +73,7 @@ class Daemon:
         self.rt_setup: rt.RtSetup | None = None
         self.rt_extra: list[rt.RtStep] = []
         self.ctx = self.cmdsock = self.pub_sock = self.publisher = self.worker = self.spare = self.scans = None
+        self.saturation = None
 
     # ---- start-up --------------------------------------------------------------------------------------------------
     def _open_sockets(self) -> set[int]:
@@ -98,10 +100,13 @@ class Daemon:
         cy.emit = cy.player.emit = self.publisher.queue_event
         self.worker = MetricsWorker(self.ctx)
         self.rt_extra.append(self.worker.step())
+        self.saturation = SaturationMonitor(self.publisher.queue_event, lambda: cy.seq, cy.clock_s)
+        self.commands.saturation = self.saturation
         self.spare = SpareTime(self.period_ns, publisher=self.publisher, cycle=cy, commands=self.commands,
-                               cmdsock=self.cmdsock, timing=self.timing, scans=None, stats=self._stats)
+                               cmdsock=self.cmdsock, timing=self.timing, scans=None, saturation=self.saturation,
+                               stats=self._stats)
         self.scans = ScanResults(cy, self.worker, self.publisher, self.spare.flush, self.commands.true_load,
-                                 missed=lambda: self.timing.missed)
+                                 missed=lambda: self.timing.missed, saturated=lambda: self.saturation.samples)
         self.spare.scans = self.scans
 
     def _close_sockets(self) -> None:
@@ -220,7 +225,8 @@ class Daemon:
         d.update(t.interval())
         d.update(state=cy.state_name, seq=cy.seq, blocks_sent=pub.blocks_sent, tel_send_errors=pub.send_errors,
                  commands=self.commands.handled, command_errors=self.commands.errors,
-                 uptime_s=round((time.perf_counter_ns() - self.t_start_ns) * 1e-9, 3), faults=cy.log.count)
+                 uptime_s=round((time.perf_counter_ns() - self.t_start_ns) * 1e-9, 3), faults=cy.log.count,
+                 saturation=self.saturation.as_status())
         d.update(cy.ctrls.gains())
         return d
 

@@ -33,11 +33,13 @@ class FaultMonitor:
     """Thresholds (in samples) and counters of the per-tick checks."""
 
     __slots__ = ("lo", "hi", "rail_lo", "rail_hi", "clip_n", "clip_margin", "stuck_n", "stuck_du", "err_max",
-                 "err_n", "n_clip", "n_stuck", "n_err", "y_prev", "u_ref", "clip_events", "window_text")
+                 "err_n", "n_clip", "n_stuck", "n_err", "y_prev", "u_ref", "clip_events", "window_text",
+                 "err_skip_saturated")
 
     def __init__(self, y_min_um: float, y_max_um: float, rail_lo_um: float, rail_hi_um: float, *,
                  clip_samples: int = 50, clip_margin_um: float = 0.5, stuck_samples: int = 200,
-                 stuck_drive_v: float = 1.0, max_error_um: float = math.inf, error_samples: int = 0) -> None:
+                 stuck_drive_v: float = 1.0, max_error_um: float = math.inf, error_samples: int = 0,
+                 error_skips_saturated: bool = True) -> None:
         self.lo, self.hi = float(y_min_um), float(y_max_um)
         self.rail_lo, self.rail_hi = float(rail_lo_um), float(rail_hi_um)
         self.clip_n = int(clip_samples)
@@ -46,6 +48,7 @@ class FaultMonitor:
         self.stuck_du = float(stuck_drive_v)
         self.err_max = float(max_error_um)
         self.err_n = int(error_samples)
+        self.err_skip_saturated = bool(error_skips_saturated)
         self.window_text = f"[{self.lo:g}, {self.hi:g}] um"
         self.clip_events = 0  # samples on a rail (for status)
         self.reset(math.nan, 0.0)
@@ -84,12 +87,17 @@ class FaultMonitor:
             self.u_ref = u_last
         return OK
 
-    def check_post(self, e2: float, kd: float, kt: float, u: float) -> int:
-        """RT path. After the controller's update: divergence of the tracking error, non-finite gains/drive."""
+    def check_post(self, e2: float, kd: float, kt: float, u: float, saturated: bool) -> int:
+        """RT path. After the controller's update: divergence of the tracking error, non-finite gains/drive.
+        Ticks with the drive saturated do not count toward divergence (nor reset it; ``error_skips_saturated``,
+        the daemon's default): a reference out of the drive's reach pins the drive at its limit with a large but
+        bounded error, which is reported as a saturation; an unstable loop passes through unsaturated ticks with
+        the error growing. The simulation counts every tick (its stop criterion)."""
         if not (-self.err_max < e2 < self.err_max):  # also NaN
-            self.n_err += 1
-            if self.n_err > self.err_n:
-                return DIVERGED
+            if not (saturated and self.err_skip_saturated):
+                self.n_err += 1
+                if self.n_err > self.err_n:
+                    return DIVERGED
         else:
             self.n_err = 0
         if not (-_INF < kd + kt + u < _INF):
@@ -135,3 +143,40 @@ class FaultLog:
 
     def as_status(self) -> dict:
         return {"count": self.count, "history": list(self.history)}
+
+
+class SaturationMonitor:
+    """Episodes of a saturated drive (the controller clamped it to the drive range: the stage cannot follow),
+    watched in spare time after every tick. A saturation is not a fault, but it is never silent: a
+    ``saturation`` event when it starts, ``saturation_ended`` with its length when it ends, counts in
+    ``status.saturation``, and the samples of each scan in its ``scan_finished`` event."""
+
+    def __init__(self, emit, seq, t_s) -> None:
+        self.emit = emit  # event sink
+        self.seq = seq  # () -> the cycle's sequence number
+        self.t_s = t_s  # () -> loop time
+        self.active = False
+        self.episodes = 0
+        self.samples = 0  # saturated ticks seen
+        self._start_seq = 0
+        self.last: dict | None = None
+
+    def observe(self, saturated: bool, u_v: float, y_um: float, y_d_um: float) -> None:
+        """Spare time, after each tick: the active controller's saturation flag for that tick."""
+        if saturated:
+            self.samples += 1
+            if not self.active:
+                self.active = True
+                self.episodes += 1
+                self._start_seq = self.seq() - 1
+                self.last = {"seq": self._start_seq, "t_s": self.t_s(), "u_v": u_v, "y_um": y_um, "y_d_um": y_d_um}
+                self.emit({"event": "saturation", **self.last})
+        elif self.active:
+            self.active = False
+            n = self.seq() - 1 - self._start_seq
+            self.last["samples"] = n
+            self.emit({"event": "saturation_ended", "seq": self.seq() - 1, "samples": n,
+                       "started_seq": self._start_seq})
+
+    def as_status(self) -> dict:
+        return {"active": self.active, "episodes": self.episodes, "samples": self.samples, "last": self.last}

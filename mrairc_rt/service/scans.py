@@ -15,9 +15,11 @@ WORKER_TIMEOUT_S = 30.0  # a submitted job without a reply for this long: comput
 
 
 class ScanResults:
-    def __init__(self, cycle, worker, publisher, flush, true_load, missed=lambda: 0, clock=time.monotonic) -> None:
+    def __init__(self, cycle, worker, publisher, flush, true_load, missed=lambda: 0, saturated=lambda: 0,
+                 clock=time.monotonic) -> None:
         self.cycle = cycle
         self.missed = missed  # missed periods so far (timing)
+        self.saturated = saturated  # saturated ticks so far (SaturationMonitor.samples)
         self.worker = worker
         self.pub = publisher
         self.flush = flush  # flushes the partial telemetry block (SpareTime.flush)
@@ -36,6 +38,7 @@ class ScanResults:
         if got is None:
             return
         sc, yd, y = got
+        sc["saturated_samples"] = self.saturated() - sc.pop("saturated_at_start", 0)
         if cy.rows.n:
             self.flush()
         p = sc["params"]

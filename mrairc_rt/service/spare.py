@@ -6,6 +6,7 @@ loaded machine):
     2. a trajectory that ended: a scan's partial block flushed, its samples handed to the metrics worker;
     3. a signal: the ramp to the safe value begins (a second one: straight to the safe value);
     4. one queued event;
+    0. the drive's saturation (an event when it starts and ends);
     5. commands, looked for after every tick (~1 us): received, handled and answered while the budget
        allows, up to ``MAX_CMDS_PER_TICK``; a multi-step reply (status) goes on step by step;
     6. results from the metrics worker (every 128 ticks);
@@ -26,8 +27,8 @@ GC_YOUNG_THRESHOLD = 5000
 
 
 class SpareTime:
-    def __init__(self, period_ns: int, *, publisher, cycle, commands, cmdsock, timing, scans, clk=time.perf_counter_ns,
-                 stats=None) -> None:
+    def __init__(self, period_ns: int, *, publisher, cycle, commands, cmdsock, timing, scans, saturation,
+                 clk=time.perf_counter_ns, stats=None) -> None:
         p = period_ns
         self.cmd_budget = min(70_000, int(0.7 * p))  # start a job only with at least this much time left
         self.step_budget = min(50_000, int(0.5 * p))
@@ -38,7 +39,8 @@ class SpareTime:
         self.commands = commands
         self.cmdsock = cmdsock
         self.timing = timing
-        self.scans = scans  # service.daemon.ScanResults: metrics jobs and their events
+        self.scans = scans  # service.scans.ScanResults: metrics jobs and their events
+        self.saturation = saturation  # service.faults.SaturationMonitor
         self.stats = stats or (lambda: {})
         self.clk = clk
         self.signal = 0  # set by the signal handler
@@ -60,6 +62,9 @@ class SpareTime:
         clk = self.clk
         cy = self.cycle
         self.cmd_ran = False
+        c = cy.ctrl
+        if c.saturated or self.saturation.active:
+            self.saturation.observe(c.saturated, cy.u, cy.y, cy.player.ref)
         if cy.rows.full():
             self.flush()
         if cy.player.done:

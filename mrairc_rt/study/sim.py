@@ -57,7 +57,7 @@ def run(ctrl: Irc, hal: HardwareInterface, y_d: np.ndarray, *, events: dict[int,
     events = events or {}
     inf = math.inf
     mon = faults or FaultMonitor(-inf, inf, -inf, inf, stuck_samples=1 << 62)
-    mon.err_max, mon.err_n = float(diverge_um), 0
+    mon.err_max, mon.err_n, mon.err_skip_saturated = float(diverge_um), 0, False
     n = len(y_d)
     rows = Rows(max(1, min(block, n)))
     player = Player()
