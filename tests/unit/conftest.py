@@ -53,8 +53,15 @@ class Loop:
         return proto.decode_message(r if isinstance(r, bytes) else proto.encode_reply(r))
 
 
+def _make(**over) -> Loop:
+    return Loop(load_config(overrides=over or None))
+
+
 @pytest.fixture
 def make_loop():
-    def make(**over):
-        return Loop(load_config(overrides=over or None))
-    return make
+    return _make
+
+
+@pytest.fixture(scope="module")
+def make_loop_module():
+    return _make
