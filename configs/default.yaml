@@ -8,7 +8,7 @@ loop:
   spin_us: 50
 controller:
   initial: mrairc
-  nominal: {b0: 1.198e6, a1: 110.0, a0: 1.673e6}   # Eq. 1
+  # nominal: the design model; unset = the stage's nominal model (here Eq. 1, the 0 g preset of `stage`)
   kt: 258.0                                        # Eq. 17 (Eq. 7 only bounds it)
   reference_discretisation: loop
   adaptation:

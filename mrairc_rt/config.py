@@ -10,13 +10,14 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, create_model, field_validator, model_validator
 
 from hal import registry as hal_registry
 from hal.converters import ChainSpec
 from mrairc_rt.control import laws as law_registry
 from mrairc_rt.plant.family import MAX_LOAD_G, LoadRule
 from mrairc_rt.plant.models import EQ1, SecondOrderModel
+from mrairc_rt.plant.stagefile import ModelSpec, StageFile, load_stage_file
 
 #: environment variable naming the configs directory (overrides the lookup below)
 CONFIG_DIR_ENV = "MRAIRC_CONFIG_DIR"
@@ -64,31 +65,6 @@ def _with_sections(base: type[BaseModel], name: str, sections: dict[str, type[Ba
                         **{k: (m, Field(default_factory=m)) for k, m in sections.items()})
 
 
-class ModelSpec(Strict):
-    """A second-order model, by (sigma2, xi, wn_rad_s) or by Eq. 1's coefficients (b0, a1, a0)."""
-
-    sigma2: float | None = Field(None, gt=0)
-    xi: float | None = Field(None, ge=0, lt=5)
-    wn_rad_s: float | None = Field(None, gt=0)
-    b0: float | None = Field(None, gt=0)
-    a1: float | None = Field(None, ge=0)
-    a0: float | None = Field(None, gt=0)
-
-    @model_validator(mode="after")
-    def _one_form(self) -> "ModelSpec":
-        a = [self.sigma2, self.xi, self.wn_rad_s]
-        b = [self.b0, self.a1, self.a0]
-        if all(x is not None for x in a) == all(x is not None for x in b) or (
-                any(x is not None for x in a) and any(x is not None for x in b)):
-            raise ValueError("give either all of sigma2, xi, wn_rad_s or all of b0, a1, a0")
-        return self
-
-    def model(self) -> SecondOrderModel:
-        if self.sigma2 is not None:
-            return SecondOrderModel(self.sigma2, self.xi, self.wn_rad_s)
-        return SecondOrderModel.from_coefficients(self.b0, self.a1, self.a0)
-
-
 class LoadRuleConfig(Strict):
     dc_gain: float = Field(EQ1.dc_gain, gt=0)
     f0_hz: float = Field(205.0, gt=0)
@@ -118,22 +94,69 @@ class PresetConfig(Strict):
 
 
 class StageConfig(Strict):
-    """The emulated stage's plants: explicit presets, and the rule for every other load."""
+    """The stage the controller believes in: its load family (load g -> second-order model), which the design,
+    the safe set, the MMST load bank, the schedule and (unless ``hal.sil`` names a true stage of its own) the
+    SIL use. Either the paper's reconstruction (explicit presets, and ``rule`` for every other load) or a stage
+    file (``file``: identified models at several loads, ``mrairc_rt.plant.stagefile``; docs/method.md
+    section 6). When ``file`` is given its content is read at load time into ``identified``, so a dumped config
+    carries the models themselves (worker processes never re-read the file)."""
 
     rule: LoadRuleConfig = LoadRuleConfig()
     presets: tuple[PresetConfig, ...] = (PresetConfig(load_g=0.0, model=ModelSpec(b0=1.198e6, a1=110.0, a0=1.673e6)),
                                          PresetConfig(load_g=200.0), PresetConfig(load_g=400.0),
                                          PresetConfig(load_g=800.0), PresetConfig(load_g=1000.0))
+    file: str | None = None  # a stage file; relative: to the config file's directory, the CWD, the configs dir
+    identified: StageFile | None = None  # the stage file's content (filled from ``file``; or inline)
+    _family = PrivateAttr(default=None)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _read_file(cls, data):
+        if isinstance(data, dict) and data.get("file") is not None and data.get("identified") is None:
+            clash = sorted({"rule", "presets"} & set(data))
+            if clash:
+                raise ValueError(f"stage.file replaces the paper's rule and presets: drop {', '.join(clash)} "
+                                 f"(or the file)")
+            p = resolve_path(data["file"])
+            data = {**data, "file": str(p), "identified": load_stage_file(p).model_dump(mode="json")}
+        return data
+
+    def model_post_init(self, __context) -> None:
+        self._family = self.identified.load_family() if self.identified is not None else None
 
     def explicit_models(self) -> dict[float, SecondOrderModel]:
+        if self.identified is not None:
+            return self.identified.models()
         return {p.load_g: p.model.model() for p in self.presets if p.model is not None}
 
     def model_for(self, load_g: float) -> SecondOrderModel:
+        if self._family is not None:
+            return self._family.model(load_g)
         m = self.explicit_models().get(float(load_g))
         return m if m is not None else self.rule.rule().model(load_g)
 
+    def nominal_model(self) -> SecondOrderModel:
+        """The design model when ``controller.nominal`` is not given: the stage file's nominal load, else 0 g."""
+        if self.identified is not None:
+            return self.identified.nominal()
+        return self.model_for(0.0)
+
     def preset_loads(self) -> list[float]:
+        if self.identified is not None:
+            return self.identified.loads_g()
         return sorted(p.load_g for p in self.presets)
+
+
+def resolve_path(path: str | Path, *bases: Path) -> Path:
+    """A file named in a config: absolute as given; relative, the first that exists under ``bases``, the CWD,
+    the configs directory (else the path itself, so that the error names it)."""
+    p = Path(path).expanduser()
+    if p.is_absolute():
+        return p
+    for b in (*bases, Path.cwd(), config_dir()):
+        if (Path(b) / p).exists():
+            return (Path(b) / p).resolve()
+    return p
 
 
 class ChainConfig(Strict):
@@ -216,10 +239,14 @@ class LimitsConfig(Strict):
 
 class _ControllerBase(Strict):
     initial: Literal["irc", "mrairc"] = "mrairc"
-    nominal: ModelSpec = ModelSpec(b0=1.198e6, a1=110.0, a0=1.673e6)  # the design model (Eq. 1)
+    # the design model; None = the stage's nominal model (stage.nominal_model(): Eq. 1 for the paper's stage)
+    nominal: ModelSpec | None = None
     d: float | None = Field(None, lt=0)  # None = Eq. 3
     kd: float | None = Field(None, gt=0)  # None = Eq. 6
     kt: float = Field(258.0, gt=0)  # the paper's Eq. 17
+    # when set, kt = this fraction of Eq. 7's bound at the design kd (replaces kt): a rule for a stage other than
+    # the paper's (whose kt = 258 is 0.474 of its bound 543.8)
+    kt_eq7_fraction: float | None = Field(None, gt=0, lt=1)
     reference_discretisation: Literal["loop", "zoh", "tustin"] = "loop"
     m_track_a0: float | None = Field(None, gt=0)  # e.g. 3.847e11 to use Eq. 18's printed constant
     adaptation: AdaptationConfig = AdaptationConfig()
@@ -281,9 +308,11 @@ class Config(Strict):
         return 1.0 / self.loop.rate_hz
 
 
-def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+def load_config(path: str | Path | None = None, overrides: dict | None = None,
+                stage_file: str | Path | None = None) -> Config:
     """Load and validate a YAML config (default: configs/default.yaml); ``overrides`` is a nested dict
-    merged over the file before validation."""
+    merged over the file before validation; ``stage_file`` (``--stage FILE``) replaces the ``stage`` section
+    by that stage file."""
     p = Path(path) if path is not None else config_dir() / "default.yaml"
     try:
         data = yaml.safe_load(p.read_text()) or {}
@@ -293,7 +322,27 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         raise ValueError(f"{p}: top level must be a mapping")
     if overrides:
         data = _merge(data, overrides)
+    if stage_file is not None:  # the stage is this file: the design model follows it
+        data = {**data, "stage": {"file": str(resolve_path(stage_file))}}
+        if isinstance(data.get("controller"), dict):
+            data["controller"] = {k: v for k, v in data["controller"].items() if k != "nominal"}
+    _resolve_files(data, p.parent)
     return Config.model_validate(data)
+
+
+#: config keys that name files (besides controller.mmst.schedule_file, which is looked up in the configs dir)
+FILE_KEYS = (("stage", "file"), ("hal", "sil", "stage_file"))
+
+
+def _resolve_files(data: dict, base: Path) -> None:
+    """Make the relative file keys of a loaded config absolute, relative to the config file's directory first
+    (``resolve_path``), in place."""
+    for keys in FILE_KEYS:
+        d = data
+        for k in keys[:-1]:
+            d = d.get(k) if isinstance(d, dict) else None
+        if isinstance(d, dict) and isinstance(d.get(keys[-1]), str):
+            d[keys[-1]] = str(resolve_path(d[keys[-1]], base))
 
 
 def _merge(a: dict, b: dict) -> dict:

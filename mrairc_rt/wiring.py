@@ -33,8 +33,18 @@ class Built:
 
 
 def build_design(cfg: Config) -> IrcDesign:
+    """Eqs. 3-9 for ``controller.nominal`` (default: the stage's nominal model); with
+    ``controller.kt_eq7_fraction``, kt is that fraction of Eq. 7's bound at the design kd."""
     c = cfg.controller
-    return design_irc(c.nominal.model(), kt=c.kt, kd=c.kd, d=c.d)
+    g = c.nominal.model() if c.nominal is not None else cfg.stage.nominal_model()
+    kt = c.kt
+    if c.kt_eq7_fraction is not None:
+        from mrairc_rt.control.design import feedthrough_d, kd_at_xi_max, kt_kd_bound  # noqa: PLC0415
+
+        d = feedthrough_d(g) if c.d is None else c.d
+        kd = kd_at_xi_max(g, d) if c.kd is None else c.kd
+        kt = c.kt_eq7_fraction * kt_kd_bound(g, d) / kd
+    return design_irc(g, kt=kt, kd=c.kd, d=c.d)
 
 
 def build_safe_set(cfg: Config, des: IrcDesign) -> SafeSet | None:

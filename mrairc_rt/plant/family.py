@@ -92,6 +92,8 @@ class LoadFamily:
         g = check_load_g(load_g)
         if len(self.loads_g) == 1:
             return self.anchors[0]
+        if g in self.loads_g:  # an identified load: its model exactly
+            return self.anchors[self.loads_g.index(g)]
         i, t = self._segment(g)
         f0, f1 = self._f[i], self._f[i + 1]
         if self.frequency == "mass":

@@ -212,3 +212,80 @@ def test_a_boolean_is_not_a_load():
 
     with pytest.raises(ValueError, match="load_g"):
         check_load_g(True)
+
+
+# --------------------------------------------------------------------------------------------------------
+# stage files (configs/stages/*.yaml) and the stage.file key
+
+STAGE_FILES = sorted((REPO / "configs" / "stages").glob("*.yaml"))
+_STAGE = {"name": "t", "nominal_load_g": 0,
+          "loads": [{"load_g": 0, "model": {"sigma2": 2.5e6, "xi": 0.0125, "wn_rad_s": 3141.6}},
+                    {"load_g": 1000, "model": {"sigma2": 4.5e5, "xi": 0.1, "wn_rad_s": 1350.0}}]}
+
+
+@pytest.mark.parametrize("path", STAGE_FILES, ids=[p.name for p in STAGE_FILES])
+def test_every_stage_file_validates_and_builds(path):
+    from mrairc_rt.plant.stagefile import load_stage_file
+
+    sf = load_stage_file(path)
+    cfg = load_config(REPO / "configs" / "default.yaml", stage_file=path)
+    assert cfg.stage.identified == sf
+    b = build(cfg)  # design, discretisation and the all-load safe set of that stage
+    g = sf.nominal()
+    assert b.design.d == pytest.approx(-2 * g.sigma2 / g.wn_rad_s**2, rel=1e-12)  # Eq. 3 of ITS nominal model
+    for load in sf.loads_g():
+        assert cfg.stage.model_for(load) == sf.models()[load]
+
+
+def _stage_yaml(tmp_path, name="s.yaml", doc=_STAGE):
+    import yaml as _yaml
+
+    p = tmp_path / name
+    p.write_text(_yaml.safe_dump(doc))
+    return p
+
+
+def test_stage_file_key_replaces_the_paper_family(tmp_path):
+    (tmp_path / "stages").mkdir()
+    _stage_yaml(tmp_path / "stages")
+    cfg_path = _write(tmp_path, "stage: {file: stages/s.yaml}\n")  # relative to the config file
+    cfg = load_config(cfg_path)
+    assert cfg.stage.file == str((tmp_path / "stages" / "s.yaml").resolve())
+    assert cfg.stage.nominal_model().wn_rad_s == 3141.6
+    assert cfg.stage.preset_loads() == [0.0, 1000.0]
+    b = build(cfg)
+    assert b.design.d == pytest.approx(-2 * 2.5e6 / 3141.6**2, rel=1e-12)
+    # the dump carries the models: it validates without the file
+    (tmp_path / "stages" / "s.yaml").unlink()
+    again = Config.model_validate(cfg.model_dump(mode="json"))
+    assert again.stage.model_for(500.0) == cfg.stage.model_for(500.0)
+
+
+def test_stage_flag_replaces_the_stage_and_the_nominal(tmp_path):
+    p = _stage_yaml(tmp_path)
+    cfg_path = _write(tmp_path, "controller: {nominal: {b0: 1.198e6, a1: 110.0, a0: 1.673e6}}\n"
+                                "stage: {presets: [{load_g: 0}]}\n")
+    cfg = load_config(cfg_path, stage_file=p)
+    assert cfg.controller.nominal is None and cfg.stage.nominal_model().sigma2 == 2.5e6
+    # without the flag the config's explicit nominal model is used
+    assert build(load_config(cfg_path)).design.model.sigma2 == 1.198e6
+
+
+def test_stage_file_with_rule_or_presets_is_refused(tmp_path):
+    p = _stage_yaml(tmp_path)
+    with pytest.raises(pydantic.ValidationError, match="presets"):
+        load_config(_write(tmp_path, f"stage: {{file: {p}, presets: [{{load_g: 0}}]}}\n"))
+
+
+def test_missing_stage_file_names_it(tmp_path):
+    with pytest.raises((FileNotFoundError, pydantic.ValidationError), match="nope.yaml"):
+        load_config(_write(tmp_path, "stage: {file: nope.yaml}\n"))
+
+
+def test_kt_eq7_fraction_sets_kt_from_the_bound():
+    cfg = load_config(overrides={"controller": {"kt_eq7_fraction": 0.5}})
+    b = build(cfg)
+    # Eq. 7 by hand for Eq. 1: -(sigma2 + d wn^2) / d^2 / kd
+    s2, wn2 = 1.198e6, 1.673e6
+    d = -2 * s2 / wn2
+    assert b.design.kt == pytest.approx(0.5 * -(s2 + d * wn2) / d**2 / b.design.kd, rel=1e-12)
