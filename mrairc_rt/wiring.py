@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from hal import registry as hal_registry
 from hal.base import HardwareInterface
-from mrairc_rt.config import Config, config_dir
+from mrairc_rt.config import Config, config_dir, resolve_path
 from mrairc_rt.control import laws
 from mrairc_rt.control.design import IrcDesign, design_irc
 from mrairc_rt.control.discrete import DiscreteDesign, discretise
@@ -20,7 +21,8 @@ from mrairc_rt.control.laws.mmst import GainSchedule
 from mrairc_rt.control.safe_set import SafeSet, compute_safe_set
 from hal.drivers.sil import SilStage
 from mrairc_rt.plant.emulator import BoucWen, ExtraMode, PiezoStage
-from mrairc_rt.plant.family import LoadRule, check_load_g
+from mrairc_rt.plant.family import LoadRule, check_load_g, perturbed_family
+from mrairc_rt.plant.stagefile import load_stage_file
 
 
 @dataclass(frozen=True)
@@ -94,12 +96,37 @@ def build_controllers(cfg: Config, built: Built | None = None) -> dict[str, Irc]
     return {"irc": Irc(b.discrete, b.limits), "mrairc": make_adaptive(cfg, b)}
 
 
-def make_plant(cfg: Config, load_g: float | None = None, **over) -> PiezoStage:
-    """The emulated stage of ``hal.sil`` (its load, noise, hysteresis, extra modes, seed) over the configured
-    stage family; ``over`` replaces ``hal.sil`` fields (e.g. ``noise_nm_rms=3.0``)."""
+@lru_cache(maxsize=16)
+def _true_stage_file(path: str, mtime_ns: int):
+    return load_stage_file(path)
+
+
+def true_stage(cfg: Config, **over) -> tuple:
+    """(family, extra modes) of the stage the SIL emulates: ``hal.sil.stage_file`` (its family and its
+    ``extra_modes``) or else the configured stage's family, with ``hal.sil``'s perturbations of the main mode
+    (``resonance_pct``, ``damping_pct``, ``gain_pct``) and its own ``extra_modes`` added."""
     s = cfg.hal.sil.model_copy(update=over) if over else cfg.hal.sil
-    return PiezoStage(None, cfg.ts_s, family=cfg.stage.model_for, load_g=s.load_g if load_g is None else load_g,
-                      extra_modes=tuple(ExtraMode(**m.model_dump()) for m in s.extra_modes),
+    modes: tuple[ExtraMode, ...] = ()
+    if s.stage_file is not None:
+        p = resolve_path(s.stage_file)
+        if not p.is_file():
+            raise FileNotFoundError(f"hal.sil.stage_file not found: {p}")
+        sf = _true_stage_file(str(p), p.stat().st_mtime_ns)
+        base = sf.load_family()
+        modes = tuple(ExtraMode(m.freq_hz, m.xi, m.dc_gain) for m in sf.extra_modes)
+    else:
+        base = cfg.stage.model_for
+    fam = perturbed_family(base, s.resonance_pct, s.damping_pct, s.gain_pct)
+    return fam, modes + tuple(ExtraMode(**m.model_dump()) for m in s.extra_modes)
+
+
+def make_plant(cfg: Config, load_g: float | None = None, **over) -> PiezoStage:
+    """The emulated stage of ``hal.sil`` (its load, noise, hysteresis, extra modes, seed; its own true stage
+    and perturbations, ``true_stage``) ; ``over`` replaces ``hal.sil`` fields (e.g. ``noise_nm_rms=3.0``)."""
+    s = cfg.hal.sil.model_copy(update=over) if over else cfg.hal.sil
+    family, modes = true_stage(cfg, **over)
+    return PiezoStage(None, cfg.ts_s, family=family, load_g=s.load_g if load_g is None else load_g,
+                      extra_modes=modes,
                       hysteresis=None if s.hysteresis is None else BoucWen(**s.hysteresis.model_dump()),
                       noise_nm_rms=s.noise_nm_rms, seed=s.seed)
 

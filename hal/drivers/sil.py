@@ -76,6 +76,13 @@ class SilSettings(BaseModel):
     initial_u_v: float = 0.0
     hysteresis: HysteresisSettings | None = None
     extra_modes: tuple[ExtraModeSettings, ...] = ()
+    #: the emulated stage apart from the controller's belief (``stage``): a stage file of its own (its load
+    #: family and its higher modes; None = the configured stage), and perturbations of that family's main mode
+    #: at every load: natural frequency, damping ratio and gain (sigma^2 at fixed wn) in per cent
+    stage_file: str | None = None
+    resonance_pct: float = Field(0.0, gt=-50, lt=100)
+    damping_pct: float = Field(0.0, gt=-100, lt=1000)
+    gain_pct: float = Field(0.0, gt=-100, lt=1000)
 
 
 class SilStage(HardwareInterface):
