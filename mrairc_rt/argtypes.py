@@ -44,3 +44,39 @@ def _load_step(s: str) -> tuple[float, float]:
         return float(t), float(g)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--load-step takes T_S:LOAD_G, e.g. 0.6:1000; got {s!r}") from None
+
+
+def _set_overrides(items: list[str]) -> dict:
+    """``--set a.b.c=VALUE`` items as a nested override dict (VALUE parsed as YAML: numbers, booleans, lists)."""
+    import yaml  # noqa: PLC0415
+
+    out: dict = {}
+    for it in items:
+        key, sep, val = it.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects KEY=VALUE (e.g. hal.sil.noise_nm_rms=3), got {it!r}")
+        d = out
+        parts = key.split(".")
+        for k in parts[:-1]:
+            d = d.setdefault(k, {})
+        d[parts[-1]] = yaml.safe_load(val)
+    return out
+
+
+def _floats(name):
+    def conv(s):
+        try:
+            return [float(x) for x in s.split(",") if x.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} takes comma-separated numbers, got {s!r}") from None
+    return conv
+
+
+def _band(s: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in s.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--band takes LO:HI in Hz, e.g. 5:400; got {s!r}") from None
+    if not 0 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"--band needs 0 <= LO < HI, got {s!r}")
+    return lo, hi

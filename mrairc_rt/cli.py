@@ -14,6 +14,8 @@ COMMANDS = (
      "add_design_arguments", "design_main"),
     ("presets", "mrairc_rt.study.inspect", "the stage's load presets, with peaks measured on their frequency "
                                            "response", "add_presets_arguments", "presets_main"),
+    ("identify", "mrairc_rt.ident.cli", "identify the stage from a sweep on the HAL or from measured responses; "
+                                        "writes a stage file", "add_arguments", "main"),
     ("simulate", "mrairc_rt.study.sim", "one faster-than-real-time scenario", "add_arguments", "main"),
     ("oracle", "mrairc_rt.study.oracle", "best fixed-gain IRC for a scenario (numerical search)", "add_arguments",
      "main"),

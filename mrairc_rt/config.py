@@ -17,6 +17,7 @@ from hal.converters import ChainSpec
 from mrairc_rt.control import laws as law_registry
 from mrairc_rt.plant.family import MAX_LOAD_G, LoadRule
 from mrairc_rt.plant.models import EQ1, SecondOrderModel
+from mrairc_rt.ident.settings import IdentConfig
 from mrairc_rt.plant.stagefile import ModelSpec, StageFile, load_stage_file
 
 #: environment variable naming the configs directory (overrides the lookup below)
@@ -297,6 +298,7 @@ class ScanDefaults(Strict):
 
 class Config(Strict):
     loop: LoopConfig = LoopConfig()
+    ident: IdentConfig = IdentConfig()
     controller: ControllerConfig = ControllerConfig()
     hal: HalConfig = HalConfig()
     stage: StageConfig = StageConfig()

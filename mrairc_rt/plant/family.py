@@ -13,8 +13,8 @@ choice is an argument, docs/method.md section 6):
 * DC gain: linear in load.
 
 Outside the anchors (below the first, above the last, up to ``MAX_LOAD_G``) the frequency keeps the law of the
-nearest segment (extrapolated), damping and DC gain are held at the end anchor's values. One anchor: the same
-model for every load.
+nearest segment (extrapolated) if along it a load lowers the frequency, else it is held; damping and DC gain are
+held at the end anchor's values. One anchor: the same model for every load.
 
 The paper's rule (``LoadRule``; Sec. II.B.2 gives only 205 Hz / 18.5 dB at 0 g and 98.4 Hz / -1.73 dB at
 1000 g, with "minor changes" of the low-frequency gain) is the family of those two anchors with
@@ -96,6 +96,11 @@ class LoadFamily:
             return self.anchors[self.loads_g.index(g)]
         i, t = self._segment(g)
         f0, f1 = self._f[i], self._f[i + 1]
+        if (t < 0 or t > 1) and f1 > f0:
+            # outside the anchors the end segment's law is followed only while a load lowers the frequency (a
+            # mass law); an end segment whose frequency rises with load (the paper's heavily damped 1000 g natural
+            # frequency) is not extrapolated: the end anchor's frequency is held
+            t = 0.0 if t < 0 else 1.0
         if self.frequency == "mass":
             inv = (1 - t) / f0**2 + t / f1**2  # extrapolated outside [0, 1]
             if not inv > 0:

@@ -101,3 +101,12 @@ def test_perturbed_family_moves_wn_xi_and_the_dc_gain():
     assert perturbed_family(fam) is fam
     with pytest.raises(ValueError):
         perturbed_family(r.model, damping_pct=-100.0)
+
+
+def test_a_frequency_rising_with_load_is_held_outside_the_anchors():
+    a = SecondOrderModel(1e6, 0.05, 1000.0)
+    b = SecondOrderModel(2e6, 0.5, 1400.0)  # a heavier, strongly damped anchor with a HIGHER natural frequency
+    fam = LoadFamily([(0.0, a), (1000.0, b)])
+    assert fam(1500.0).wn_rad_s == pytest.approx(1400.0, rel=1e-12)
+    assert fam(500.0).wn_rad_s == pytest.approx((0.5 / 1000.0**2 + 0.5 / 1400.0**2) ** -0.5, rel=1e-12)
+    fam.check_envelope()
