@@ -59,3 +59,27 @@ def test_bad_flags_are_rejected_by_name(capsys, argv, flag):
     with pytest.raises(SystemExit) as e:
         main(argv)
     assert e.value.code == 2 and flag in capsys.readouterr().err
+
+
+def test_design_and_presets_with_a_stage_file(capsys, tmp_path):
+    import math
+
+    import yaml
+
+    wn, xi, dc = 2 * math.pi * 500.0, 0.0125, 0.5
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump({"name": "s", "loads": [
+        {"load_g": 0, "model": {"sigma2": dc * wn**2, "xi": xi, "wn_rad_s": wn}},
+        {"load_g": 1000, "model": {"sigma2": dc * (wn / 2) ** 2, "xi": 0.1, "wn_rad_s": wn / 2}}]}))
+    rc, out = run(capsys, "design", "--stage", str(p), "--json")
+    d = json.loads(out.out)
+    # Eqs. 3 and 6 by hand for the file's nominal model
+    dd = -2 * dc
+    inner = wn**2 + dc * wn**2 / dd
+    assert rc == 0 and d["d"] == pytest.approx(dd) and d["kd"] == pytest.approx(wn * math.sqrt(wn / math.sqrt(inner)) / abs(dd))
+    rc, out = run(capsys, "design", "--stage", str(p))
+    assert rc == 0 and "Stage file" in out.out and "1098" not in out.out  # the paper's findings: Eq. 1 only
+    rc, out = run(capsys, "presets", "--stage", str(p), "--json")
+    rows = json.loads(out.out)
+    assert [r["load_g"] for r in rows] == [0.0, 1000.0] and rows[0]["peak_hz"] == pytest.approx(
+        500.0 * math.sqrt(1 - 2 * xi**2), rel=1e-3)
