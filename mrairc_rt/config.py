@@ -245,9 +245,10 @@ class _ControllerBase(Strict):
     d: float | None = Field(None, lt=0)  # None = Eq. 3
     kd: float | None = Field(None, gt=0)  # None = Eq. 6
     kt: float = Field(258.0, gt=0)  # the paper's Eq. 17
-    # when set, kt = this fraction of Eq. 7's bound at the design kd (replaces kt): a rule for a stage other than
-    # the paper's (whose kt = 258 is 0.474 of its bound 543.8)
-    kt_eq7_fraction: float | None = Field(None, gt=0, lt=1)
+    # when set, kt = this fraction of the all-load stable set's kt bound at the design kd (replaces kt): a rule for a
+    # stage other than the paper's, whose kt = 258 is 0.79 of that bound (328); Eq. 7's continuous, delay-free bound
+    # does not transfer (docs/method.md section 6)
+    kt_safe_fraction: float | None = Field(None, gt=0, le=1)
     reference_discretisation: Literal["loop", "zoh", "tustin"] = "loop"
     m_track_a0: float | None = Field(None, gt=0)  # e.g. 3.847e11 to use Eq. 18's printed constant
     adaptation: AdaptationConfig = AdaptationConfig()

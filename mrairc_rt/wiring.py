@@ -36,25 +36,26 @@ class Built:
 
 def build_design(cfg: Config) -> IrcDesign:
     """Eqs. 3-9 for ``controller.nominal`` (default: the stage's nominal model); with
-    ``controller.kt_eq7_fraction``, kt is that fraction of Eq. 7's bound at the design kd."""
+    ``controller.kt_safe_fraction``, kt is that fraction of the all-load stable set's bound at the design kd."""
     c = cfg.controller
     g = c.nominal.model() if c.nominal is not None else cfg.stage.nominal_model()
-    kt = c.kt
-    if c.kt_eq7_fraction is not None:
-        from mrairc_rt.control.design import feedthrough_d, kd_at_xi_max, kt_kd_bound  # noqa: PLC0415
+    des = design_irc(g, kt=c.kt, kd=c.kd, d=c.d)
+    if c.kt_safe_fraction is not None:  # a design rule: the set of limits.safe_set, whether or not it projects
+        safe = _safe_set(cfg, des.d, always=True)
+        des = design_irc(g, kt=c.kt_safe_fraction * safe.kt_limit(des.kd), kd=des.kd, d=des.d)
+    return des
 
-        d = feedthrough_d(g) if c.d is None else c.d
-        kd = kd_at_xi_max(g, d) if c.kd is None else c.kd
-        kt = c.kt_eq7_fraction * kt_kd_bound(g, d) / kd
-    return design_irc(g, kt=kt, kd=c.kd, d=c.d)
+
+def _safe_set(cfg: Config, d: float, always: bool = False) -> SafeSet | None:
+    ss = cfg.controller.limits.safe_set
+    if not (ss.enabled or always):
+        return None
+    plants = tuple(cfg.stage.model_for(load) for load in ss.loads_g)
+    return compute_safe_set(plants, d, cfg.ts_s, cfg.loop.compute_delay_samples, margin=ss.margin)
 
 
 def build_safe_set(cfg: Config, des: IrcDesign) -> SafeSet | None:
-    ss = cfg.controller.limits.safe_set
-    if not ss.enabled:
-        return None
-    plants = tuple(cfg.stage.model_for(load) for load in ss.loads_g)
-    return compute_safe_set(plants, des.d, cfg.ts_s, cfg.loop.compute_delay_samples, margin=ss.margin)
+    return _safe_set(cfg, des.d)
 
 
 def build(cfg: Config) -> Built:

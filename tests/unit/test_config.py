@@ -282,10 +282,15 @@ def test_missing_stage_file_names_it(tmp_path):
         load_config(_write(tmp_path, "stage: {file: nope.yaml}\n"))
 
 
-def test_kt_eq7_fraction_sets_kt_from_the_bound():
-    cfg = load_config(overrides={"controller": {"kt_eq7_fraction": 0.5}})
+def test_kt_safe_fraction_sets_kt_from_the_stable_set():
+    from mrairc_rt.control.discrete import is_stable
+
+    cfg = load_config(overrides={"controller": {"kt_safe_fraction": 0.5}})
     b = build(cfg)
-    # Eq. 7 by hand for Eq. 1: -(sigma2 + d wn^2) / d^2 / kd
-    s2, wn2 = 1.198e6, 1.673e6
-    d = -2 * s2 / wn2
-    assert b.design.kt == pytest.approx(0.5 * -(s2 + d * wn2) / d**2 / b.design.kd, rel=1e-12)
+    safe = b.limits.safe
+    assert b.design.kt == pytest.approx(0.5 * safe.kt_limit(b.design.kd), rel=1e-12)
+    # the bound is the discrete loop's: 10 % beyond it (the margin removed) some load of the envelope is unstable
+    kt_edge = safe.kt_limit(b.design.kd) / 0.8
+    plants = [cfg.stage.model_for(g) for g in range(0, 1501, 100)]
+    assert all(is_stable(p, b.design.d, b.design.kd, b.design.kt, cfg.ts_s, 1) for p in plants)
+    assert not all(is_stable(p, b.design.d, b.design.kd, 1.1 * kt_edge, cfg.ts_s, 1) for p in plants)
