@@ -17,6 +17,8 @@ COMMANDS = (
     ("identify", "mrairc_rt.ident.cli", "identify the stage from a sweep on the HAL or from measured responses; "
                                         "writes a stage file", "add_arguments", "main"),
     ("simulate", "mrairc_rt.study.sim", "one faster-than-real-time scenario", "add_arguments", "main"),
+    ("robustness", "mrairc_rt.study.robustness", "MMST vs IRC when the emulated stage is off the identified one "
+                                                 "(resonance, damping, gain, Bouc-Wen)", "add_arguments", "main"),
     ("oracle", "mrairc_rt.study.oracle", "best fixed-gain IRC for a scenario (numerical search)", "add_arguments",
      "main"),
     ("reproduce", "mrairc_rt.study.reproduce", "the paper's Figs. 6, 7, 9 in simulation", "add_arguments", "main"),
