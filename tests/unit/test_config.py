@@ -30,7 +30,10 @@ def test_every_config_loads_and_builds(path):
         pytest.importorskip("hal.drivers.dspace")
     b = build(cfg)
     assert b.discrete.ts_s == pytest.approx(1.0 / cfg.loop.rate_hz)
-    assert b.design.kt == cfg.controller.kt
+    if cfg.controller.kt_safe_fraction is None:
+        assert b.design.kt == cfg.controller.kt
+    else:
+        assert b.design.kt == pytest.approx(cfg.controller.kt_safe_fraction * b.limits.safe.kt_limit(b.design.kd))
     assert b.limits.u_max_v == pytest.approx(cfg.hal.chain.dac_max_v * cfg.hal.chain.amp_gain)
     if cfg.hal.driver == "sil":
         hal = build_hal(cfg)
