@@ -48,10 +48,10 @@ def add_arguments(p) -> None:
                     help="with a low-gain IRC (the reference as instrument)")
     fi = p.add_argument_group("files")
     fi.add_argument("--format", choices=("csv", "npz", "mat"), default=None)
-    for v in ("freq", "resp", "mag", "phase", "re", "im", "struct"):
-        fi.add_argument(f"--{v}-var", default=None, metavar="NAME", help=argparse.SUPPRESS if v in ("re", "im")
-                        else f"the {v} variable/column")
-    fi.add_argument("--re-var/--im-var", dest="_doc", default=None, help="real and imaginary parts")
+    for v, what in (("freq", "the frequency vector"), ("resp", "the complex response"), ("mag", "the magnitude"),
+                    ("phase", "the phase"), ("re", "the real part"), ("im", "the imaginary part"),
+                    ("struct", "(mat) the struct holding them")):
+        fi.add_argument(f"--{v}-var", default=None, metavar="NAME", help=f"variable/column of {what}")
     fi.add_argument("--columns", default=None, help="CSV without a header: column names, e.g. f_hz,re,im")
     fi.add_argument("--freq-unit", choices=("hz", "rad/s"), default=None)
     fi.add_argument("--mag-unit", choices=("db", "linear"), default=None)
@@ -125,16 +125,21 @@ def main(args) -> int:
         results = idf.identify_files([(g, path, opts) for g, path in args.file], cfg.ident)
         source = {"method": "file", "files": [f"{g:g} g: {path}" for g, path in args.file]}
     else:
-        from hal import registry  # noqa: PLC0415
+        from hal.base import CAP_SETTABLE_LOAD, CAP_TRUE_LOAD  # noqa: PLC0415
         from mrairc_rt.wiring import build_hal, true_stage  # noqa: PLC0415
 
+        hal = build_hal(cfg, load_g=args.load_g if args.load_g is not None else cfg.hal.sil.load_g)
         loads = args.loads_g
         if loads is None:
-            loads = [args.load_g] if args.load_g is not None else cfg.stage.preset_loads()
-        hal = build_hal(cfg, load_g=loads[0])
-        emulated = getattr(registry.get(cfg.hal.driver), "name", "") in ("sil", "dspace") and \
-            (cfg.hal.driver == "sil" or cfg.hal.dspace.board == "emulated")
-        truth = true_stage(cfg)[0] if emulated else None
+            if args.load_g is not None:
+                loads = [args.load_g]
+            elif CAP_SETTABLE_LOAD in hal.capabilities:
+                loads = cfg.stage.preset_loads()
+            else:
+                raise ValueError(f"driver {cfg.hal.driver} cannot set the load: give --load-g (the stage's present "
+                                 f"load) and --append each load's run to the stage file")
+        # an emulated stage (SIL, emulated board) knows its truth: the fits are reported against it
+        truth = true_stage(cfg)[0] if CAP_TRUE_LOAD in hal.capabilities else None
         hal.configure()
         hal.activate()
         try:

@@ -34,6 +34,7 @@ response at the peak), then one joint least-squares fit of all modes (+ D) over 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -185,6 +186,16 @@ def _weights(frf: Frf, sel: np.ndarray, rel_floor: float) -> np.ndarray:
     return 1.0 / (mag2 * var)
 
 
+def _exp(v: float) -> float:
+    return math.exp(min(v, 700.0))  # a wild trial step must not raise OverflowError
+
+
+def _finite(e: np.ndarray) -> np.ndarray:
+    """Stacked real and imaginary residuals; a diverged trial step (overflow) costs a large finite value."""
+    r = np.concatenate([e.real, e.imag])
+    return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
+
+
 def _ci(x: np.ndarray, jac: np.ndarray, resid: np.ndarray) -> np.ndarray:
     """Standard errors of x from the Jacobian of the weighted residuals at the optimum."""
     dof = max(1, resid.size - x.size)
@@ -229,16 +240,17 @@ def fit_second_order(frf: Frf, band_hz: tuple[float, float] | None = None, resid
     ts, dl = frf.ts_s, frf.delay_samples
 
     def unpack(x):
-        wn, xi, s2 = math.exp(x[0]), math.exp(x[1]), math.exp(x[2])
+        wn, xi, s2 = _exp(x[0]), _exp(x[1]), _exp(x[2])
         return wn, xi, s2, (x[3] * dc0 if residual else 0.0)
 
     def resid(x):
         wn, xi, s2, d = unpack(x)
-        g = mode_response(s2, xi, wn, f, ts, dl)
-        if residual:
-            g = g + static_response(d, f, ts, dl)
-        e = sw * (h - g)
-        return np.concatenate([e.real, e.imag])
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            g = mode_response(s2, xi, wn, f, ts, dl)
+            if residual:
+                g = g + static_response(d, f, ts, dl)
+        return _finite(sw * (h - g))
 
     x0 = [math.log(start.wn_rad_s), math.log(start.xi), math.log(start.sigma2)] + ([0.0] if residual else [])
     sol = optimize.least_squares(resid, x0, method="lm", x_scale="jac", max_nfev=2000)
@@ -302,16 +314,20 @@ def fit_modal(frf: Frf, first: SecondOrderFit | None = None, max_modes: int = 4,
     dc0 = m1.dc_gain
 
     def unpack(x):
-        first_m = (math.exp(x[2]), math.exp(x[1]), math.exp(x[0]))
-        modes = [(math.exp(x[3 + 3 * k]) / (2 * math.pi), math.exp(x[4 + 3 * k]), x[5 + 3 * k] * dc0)
+        first_m = (_exp(x[2]), _exp(x[1]), _exp(x[0]))
+        modes = [(_exp(x[3 + 3 * k]) / (2 * math.pi), _exp(x[4 + 3 * k]), x[5 + 3 * k] * dc0)
                  for k in range(len(starts))]
         return first_m, modes, x[-1] * dc0
 
     def resid(x):
         (s2, xi, wn), modes, d = unpack(x)
-        g = model_response(SecondOrderModel(s2, xi, wn), f, d, modes, ts, dl)
-        e = sw * (h - g)
-        return np.concatenate([e.real, e.imag])
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            try:
+                g = model_response(SecondOrderModel(s2, xi, wn), f, d, modes, ts, dl)
+            except ValueError:  # a step of the search left the model's domain
+                g = np.full(f.shape, np.inf, complex)
+        return _finite(sw * (h - g))
 
     x0 = [math.log(m1.wn_rad_s), math.log(m1.xi), math.log(m1.sigma2)]
     for fm, xm, gm in starts:

@@ -54,10 +54,6 @@ class Frf:
     def n_valid(self) -> int:
         return int(np.count_nonzero(self.valid))
 
-    def masked(self, keep: np.ndarray) -> "Frf":
-        return Frf(self.f_hz, self.h, self.coherence, self.valid & keep, self.n_avg, self.ts_s, self.delay_samples,
-                   self.source, dict(self.meta))
-
 
 def _spectra(a: np.ndarray, b: np.ndarray, fs: float, nperseg: int, noverlap: int, window: str):
     f, p = signal.csd(a, b, fs=fs, window=window, nperseg=nperseg, noverlap=noverlap, detrend="constant")

@@ -5,7 +5,6 @@ they give; the Bode figure. Offline driver code: what it runs per tick (``IdentS
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone

@@ -3,7 +3,6 @@ instantaneous frequency from its zero crossings, the multisine's spectrum by FFT
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest

@@ -9,7 +9,6 @@ grid of each model's own response."""
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -94,3 +93,31 @@ def test_identify_command_json_and_append(tmp_path, capsys):
                    "--json"])
     capsys.readouterr()
     assert rc == 0 and load_stage_file(out).loads_g() == [0.0, 400.0, 1000.0]
+
+
+def test_bode_figure_is_written(tmp_path):
+    pytest.importorskip("matplotlib")
+    from mrairc_rt.ident.identify import bode_figure
+
+    cfg = load_config(overrides={"ident": {"excitation": {"duration_s": 2.0}}})
+    res = identify_sweeps(cfg, [0.0, 1000.0])
+    p = bode_figure(res, tmp_path / "b.png")
+    assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
+
+
+def test_a_driver_that_cannot_set_the_load_identifies_one_load():
+    from mrairc_rt.wiring import sil_stage
+
+    class Fixed:  # the SIL without the settable-load capability (as a real board)
+        def __init__(self):
+            self._s = sil_stage(1e-4, 400.0)
+            self.capabilities = frozenset()
+            self.read, self.write = self._s.read, self._s.write
+            self._s.configure()
+            self._s.activate()
+
+    cfg = load_config(overrides={"ident": {"excitation": {"duration_s": 2.0}}})
+    with pytest.raises(ValueError, match="cannot set the load"):
+        identify_sweeps(cfg, [0.0, 400.0], hal=Fixed())
+    (r,) = identify_sweeps(cfg, [400.0], hal=Fixed())
+    assert r.fit.model.wn_rad_s == pytest.approx(cfg.stage.model_for(400.0).wn_rad_s, rel=1e-3)
