@@ -145,13 +145,46 @@ def analyse(frf: Frf, ic: IdentConfig, load_g: float) -> tuple[SecondOrderFit, M
     return fit, modal
 
 
+def prepare_session(cfg: Config, load_g: float, prior: SecondOrderModel | None = None
+                    ) -> tuple[IdentSession, dict]:
+    """The identification session for one load (configure time: builds the excitation, plans the operating point
+    and the amplitude on ``prior`` (default: the configured stage at ``load_g``), the stroke guard and, in closed
+    loop, the low-gain IRC). Drive it with ``session.start(y, u_now)`` then ``u = session.step(y)`` per tick until
+    ``session.done``; ``finish`` turns it into a fit."""
+    ic = cfg.ident
+    prior = prior or cfg.stage.model_for(load_g)
+    ch = cfg.hal.chain.spec()
+    exc, u0, notes = plan(cfg, prior, ic)
+    ctrl = low_gain_irc(cfg, prior, ic) if ic.closed_loop else None
+    lo, hi = notes["stroke_guard_um"]
+    s = IdentSession(exc, cfg.ts_s, u0, u_min_v=ch.u_min_v, u_max_v=ch.u_max_v, y_min_um=lo, y_max_um=hi,
+                     ramp_s=ic.ramp_s, settle_s=ic.settle_s, tail_s=ic.tail_s, controller=ctrl,
+                     y_set_um=prior.dc_gain * u0 if ctrl is not None else None)
+    return s, notes
+
+
+def finish(cfg: Config, session: IdentSession, load_g: float, notes: dict | None = None, truth=None,
+           wall_s: float = 0.0) -> LoadResult:
+    """Offline: the recording of a finished session -> H1 estimate -> fits (raises if the session aborted)."""
+    ic = cfg.ident
+    rec = session.recording(cfg.loop.compute_delay_samples, load_g=load_g)
+    if rec.aborted:
+        raise ValueError(f"identification at {load_g:g} g aborted ({rec.aborted}): the stage left the stroke guard "
+                         f"{session.y_min_um:g}-{session.y_max_um:g} um; lower ident.excitation.amplitude_v")
+    frf = estimate(rec, ic.coherence_min, ic.segment_s, ic.overlap)
+    fit, modal = analyse(frf, ic, load_g)
+    nl = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in (notes or {}).items()]
+    if rec.clamped:
+        nl.append(f"drive clamped {rec.clamped} times")
+    return LoadResult(load_g, frf, fit, modal, rec.stage_time_s, wall_s, nl, truth=truth)
+
+
 def identify_sweeps(cfg: Config, loads_g: list[float], hal=None, prior_for=None, truth_for=None,
                     progress=None) -> list[LoadResult]:
     """One identification session per load through the configured HAL (built here unless given). Loads other
     than the HAL's present one need its ``settable_load`` capability (the SIL and the emulated board have it)."""
     from mrairc_rt.wiring import build_hal  # noqa: PLC0415
 
-    ic = cfg.ident
     prior_for = prior_for or cfg.stage.model_for
     own = hal is None
     if own:
@@ -165,30 +198,14 @@ def identify_sweeps(cfg: Config, loads_g: list[float], hal=None, prior_for=None,
             raise ValueError(f"driver {type(hal).__name__} cannot set the load: identify one load per run (the "
                              f"stage's actual load) and --append the results")
         u_now = hal.applied_drive_v() if CAP_APPLIED_DRIVE in hal.capabilities else cfg.hal.safe_u_v
-        ch = cfg.hal.chain.spec()
         for load in loads_g:
             t0 = time.perf_counter()
             if settable:
                 hal.set_load(load)
-            prior = prior_for(load)
-            exc, u0, notes = plan(cfg, prior, ic)
-            ctrl = low_gain_irc(cfg, prior, ic) if ic.closed_loop else None
-            lo, hi = notes["stroke_guard_um"]
-            s = IdentSession(exc, cfg.ts_s, u0, u_min_v=ch.u_min_v, u_max_v=ch.u_max_v, y_min_um=lo, y_max_um=hi,
-                             ramp_s=ic.ramp_s, settle_s=ic.settle_s, tail_s=ic.tail_s, controller=ctrl,
-                             y_set_um=prior.dc_gain * u0 if ctrl is not None else None)
+            s, notes = prepare_session(cfg, load, prior_for(load))
             run_session(hal, s, u_now)
-            rec = s.recording(cfg.loop.compute_delay_samples, load_g=load)
-            if rec.aborted:
-                raise ValueError(f"identification at {load:g} g aborted ({rec.aborted}): the stage left the stroke "
-                                 f"guard {lo:g}-{hi:g} um; lower ident.excitation.amplitude_v")
-            frf = estimate(rec, ic.coherence_min, ic.segment_s, ic.overlap)
-            fit, modal = analyse(frf, ic, load)
-            nl = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in notes.items()]
-            if rec.clamped:
-                nl.append(f"drive clamped {rec.clamped} times")
-            r = LoadResult(load, frf, fit, modal, rec.stage_time_s, time.perf_counter() - t0, nl,
-                           truth=truth_for(load) if truth_for else None)
+            r = finish(cfg, s, load, notes, truth_for(load) if truth_for else None)
+            r.wall_s = time.perf_counter() - t0
             out.append(r)
             if progress:
                 progress(r)

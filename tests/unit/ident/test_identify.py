@@ -121,3 +121,27 @@ def test_a_driver_that_cannot_set_the_load_identifies_one_load():
         identify_sweeps(cfg, [0.0, 400.0], hal=Fixed())
     (r,) = identify_sweeps(cfg, [400.0], hal=Fixed())
     assert r.fit.model.wn_rad_s == pytest.approx(cfg.stage.model_for(400.0).wn_rad_s, rel=1e-3)
+
+
+def test_the_daemon_way_prepare_step_finish_gives_the_offline_fit():
+    """What the daemon's live `identify` does: prepare_session at command time, session.step(y) in the loop in
+    place of the controller, finish() off the RT path. Same SIL, same seed: the very same fit as identify_sweeps."""
+    from mrairc_rt.ident.identify import finish, prepare_session
+    from mrairc_rt.wiring import build_hal
+
+    cfg = load_config(overrides={**NOISY, "ident": {"excitation": {"duration_s": 3.0}}})
+    (offline,) = identify_sweeps(cfg, [400.0])
+    hal = build_hal(cfg, load_g=400.0)
+    hal.configure()
+    hal.activate()
+    s, notes = prepare_session(cfg, 400.0)
+    y = hal.read()
+    s.start(y, hal.applied_drive_v())
+    ticks = 0
+    while not s.done:  # the loop: read -> step -> write
+        hal.write(s.step(y))
+        ticks += 1
+        y = hal.read()
+    live = finish(cfg, s, 400.0, notes)
+    assert ticks == s.n_total and live.stage_time_s == offline.stage_time_s
+    assert live.fit.model == offline.fit.model and live.fit.ci95 == offline.fit.ci95
