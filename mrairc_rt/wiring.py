@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from hal import registry as hal_registry
 from hal.base import HardwareInterface
-from mrairc_rt.config import Config, config_dir
+from mrairc_rt.config import Config, config_dir, resolve_path
 from mrairc_rt.control import laws
 from mrairc_rt.control.design import IrcDesign, design_irc
 from mrairc_rt.control.discrete import DiscreteDesign, discretise
@@ -20,8 +21,9 @@ from mrairc_rt.control.laws.mmst import GainSchedule
 from mrairc_rt.control.safe_set import SafeSet, compute_safe_set
 from hal.drivers.sil import SilStage
 from mrairc_rt.plant.emulator import BoucWen, ExtraMode, PiezoStage
+from mrairc_rt.plant.family import LoadRule, check_load_g, perturbed_family
+from mrairc_rt.plant.stagefile import load_stage_file
 from mrairc_rt.service.faults import FaultMonitor
-from mrairc_rt.plant.family import LoadRule, check_load_g
 
 
 @dataclass(frozen=True)
@@ -34,16 +36,27 @@ class Built:
 
 
 def build_design(cfg: Config) -> IrcDesign:
+    """Eqs. 3-9 for ``controller.nominal`` (default: the stage's nominal model); with
+    ``controller.kt_safe_fraction``, kt is that fraction of the all-load stable set's bound at the design kd."""
     c = cfg.controller
-    return design_irc(c.nominal.model(), kt=c.kt, kd=c.kd, d=c.d)
+    g = c.nominal.model() if c.nominal is not None else cfg.stage.nominal_model()
+    des = design_irc(g, kt=c.kt, kd=c.kd, d=c.d)
+    if c.kt_safe_fraction is not None:  # a design rule: the set of limits.safe_set, whether or not it projects
+        safe = _safe_set(cfg, des.d, always=True)
+        des = design_irc(g, kt=c.kt_safe_fraction * safe.kt_limit(des.kd), kd=des.kd, d=des.d)
+    return des
+
+
+def _safe_set(cfg: Config, d: float, always: bool = False) -> SafeSet | None:
+    ss = cfg.controller.limits.safe_set
+    if not (ss.enabled or always):
+        return None
+    plants = tuple(cfg.stage.model_for(load) for load in ss.loads_g)
+    return compute_safe_set(plants, d, cfg.ts_s, cfg.loop.compute_delay_samples, margin=ss.margin)
 
 
 def build_safe_set(cfg: Config, des: IrcDesign) -> SafeSet | None:
-    ss = cfg.controller.limits.safe_set
-    if not ss.enabled:
-        return None
-    plants = tuple(cfg.stage.model_for(load) for load in ss.loads_g)
-    return compute_safe_set(plants, des.d, cfg.ts_s, cfg.loop.compute_delay_samples, margin=ss.margin)
+    return _safe_set(cfg, des.d)
 
 
 def build(cfg: Config) -> Built:
@@ -97,12 +110,37 @@ def fault_monitor(cfg: Config, **over) -> FaultMonitor:
     return FaultMonitor(lc.y_fault_min_um, lc.y_fault_max_um, ch.y_min_um + tol, ch.y_max_um - tol, **kw)
 
 
-def make_plant(cfg: Config, load_g: float | None = None, **over) -> PiezoStage:
-    """The emulated stage of ``hal.sil`` (its load, noise, hysteresis, extra modes, seed) over the configured
-    stage family; ``over`` replaces ``hal.sil`` fields (e.g. ``noise_nm_rms=3.0``)."""
+@lru_cache(maxsize=16)
+def _true_stage_file(path: str, mtime_ns: int):
+    return load_stage_file(path)
+
+
+def true_stage(cfg: Config, **over) -> tuple:
+    """(family, extra modes) of the stage the SIL emulates: ``hal.sil.stage_file`` (its family and its
+    ``extra_modes``) or else the configured stage's family, with ``hal.sil``'s perturbations of the main mode
+    (``resonance_pct``, ``damping_pct``, ``gain_pct``) and its own ``extra_modes`` added."""
     s = cfg.hal.sil.model_copy(update=over) if over else cfg.hal.sil
-    return PiezoStage(None, cfg.ts_s, family=cfg.stage.model_for, load_g=s.load_g if load_g is None else load_g,
-                      extra_modes=tuple(ExtraMode(**m.model_dump()) for m in s.extra_modes),
+    modes: tuple[ExtraMode, ...] = ()
+    if s.stage_file is not None:
+        p = resolve_path(s.stage_file)
+        if not p.is_file():
+            raise FileNotFoundError(f"hal.sil.stage_file not found: {p}")
+        sf = _true_stage_file(str(p), p.stat().st_mtime_ns)
+        base = sf.load_family()
+        modes = tuple(ExtraMode(m.freq_hz, m.xi, m.dc_gain) for m in sf.extra_modes)
+    else:
+        base = cfg.stage.model_for
+    fam = perturbed_family(base, s.resonance_pct, s.damping_pct, s.gain_pct)
+    return fam, modes + tuple(ExtraMode(**m.model_dump()) for m in s.extra_modes)
+
+
+def make_plant(cfg: Config, load_g: float | None = None, **over) -> PiezoStage:
+    """The emulated stage of ``hal.sil`` (its load, noise, hysteresis, extra modes, seed; its own true stage
+    and perturbations, ``true_stage``) ; ``over`` replaces ``hal.sil`` fields (e.g. ``noise_nm_rms=3.0``)."""
+    s = cfg.hal.sil.model_copy(update=over) if over else cfg.hal.sil
+    family, modes = true_stage(cfg, **over)
+    return PiezoStage(None, cfg.ts_s, family=family, load_g=s.load_g if load_g is None else load_g,
+                      extra_modes=modes,
                       hysteresis=None if s.hysteresis is None else BoucWen(**s.hysteresis.model_dump()),
                       noise_nm_rms=s.noise_nm_rms, seed=s.seed)
 

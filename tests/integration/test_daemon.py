@@ -101,8 +101,8 @@ def test_live_set_load_mid_scan_moves_the_adaptive_gains(daemon):
     sub.wait_connected()
     reply = c.start_scan(**dict(SCAN, periods=10.0))
     sid = reply["scan_id"]
-    kd, kt, seg_all = [], [], []
-    changed_at = None
+    kd, kt, seqs = [], [], []
+    seq_change = None
     event = None
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end and event is None:
@@ -116,15 +116,19 @@ def test_live_set_load_mid_scan_moves_the_adaptive_gains(daemon):
             idx = np.nonzero(np.asarray(msg["scan"]) == sid)[0]
             kd += list(np.asarray(msg["kd"])[idx])
             kt += list(np.asarray(msg["kt"])[idx])
-            seg_all += list(np.asarray(msg["seg"])[idx])
-            if changed_at is None and sum(1 for s in seg_all if s == proto.SEG_RASTER) >= 2000:
-                changed_at = len(kd)
-                c.set_load(1000.0)  # live, mid-raster
+            seqs += list(msg["seq0"] + idx)
+            seg = np.asarray(msg["seg"])[idx]
+            if seq_change is None and np.any(seg == proto.SEG_RASTER):
+                # live, mid-raster; the change takes effect at the daemon's sequence number after the reply (the
+                # subscriber may lag behind the loop on a busy machine: the daemon's count decides)
+                c.set_load(1000.0)
+                seq_change = c.status()["seq"]
     assert event is not None and event["event"] == "scan_finished", event
-    assert changed_at is not None
-    kd, kt = np.array(kd), np.array(kt)
-    kd0, kt0 = kd[changed_at - 1], kt[changed_at - 1]
-    moved = max(np.max(np.abs(kd[changed_at:] - kd0)) / kd0, np.max(np.abs(kt[changed_at:] - kt0)) / kt0)
+    assert seq_change is not None and seq_change < event["seq_end"] - 3000, (seq_change, event["seq_end"])
+    kd, kt, seqs = np.array(kd), np.array(kt), np.array(seqs)
+    before, after = seqs < seq_change, seqs >= seq_change
+    kd0, kt0 = kd[before][-1], kt[before][-1]
+    moved = max(np.max(np.abs(kd[after] - kd0)) / kd0, np.max(np.abs(kt[after] - kt0)) / kt0)
     assert moved > 1e-3, (kd0, kt0, kd[-1], kt[-1])
     assert event["load_g"] == 1000.0
     c.set_load(0.0)

@@ -30,7 +30,10 @@ def test_every_config_loads_and_builds(path):
         pytest.importorskip("hal.drivers.dspace")
     b = build(cfg)
     assert b.discrete.ts_s == pytest.approx(1.0 / cfg.loop.rate_hz)
-    assert b.design.kt == cfg.controller.kt
+    if cfg.controller.kt_safe_fraction is None:
+        assert b.design.kt == cfg.controller.kt
+    else:
+        assert b.design.kt == pytest.approx(cfg.controller.kt_safe_fraction * b.limits.safe.kt_limit(b.design.kd))
     assert b.limits.u_max_v == pytest.approx(cfg.hal.chain.dac_max_v * cfg.hal.chain.amp_gain)
     if cfg.hal.driver == "sil":
         hal = build_hal(cfg)
@@ -212,3 +215,85 @@ def test_a_boolean_is_not_a_load():
 
     with pytest.raises(ValueError, match="load_g"):
         check_load_g(True)
+
+
+# --------------------------------------------------------------------------------------------------------
+# stage files (configs/stages/*.yaml) and the stage.file key
+
+STAGE_FILES = sorted((REPO / "configs" / "stages").glob("*.yaml"))
+_STAGE = {"name": "t", "nominal_load_g": 0,
+          "loads": [{"load_g": 0, "model": {"sigma2": 2.5e6, "xi": 0.0125, "wn_rad_s": 3141.6}},
+                    {"load_g": 1000, "model": {"sigma2": 4.5e5, "xi": 0.1, "wn_rad_s": 1350.0}}]}
+
+
+@pytest.mark.parametrize("path", STAGE_FILES, ids=[p.name for p in STAGE_FILES])
+def test_every_stage_file_validates_and_builds(path):
+    from mrairc_rt.plant.stagefile import load_stage_file
+
+    sf = load_stage_file(path)
+    cfg = load_config(REPO / "configs" / "default.yaml", stage_file=path)
+    assert cfg.stage.identified == sf
+    b = build(cfg)  # design, discretisation and the all-load safe set of that stage
+    g = sf.nominal()
+    assert b.design.d == pytest.approx(-2 * g.sigma2 / g.wn_rad_s**2, rel=1e-12)  # Eq. 3 of ITS nominal model
+    for load in sf.loads_g():
+        assert cfg.stage.model_for(load) == sf.models()[load]
+
+
+def _stage_yaml(tmp_path, name="s.yaml", doc=_STAGE):
+    import yaml as _yaml
+
+    p = tmp_path / name
+    p.write_text(_yaml.safe_dump(doc))
+    return p
+
+
+def test_stage_file_key_replaces_the_paper_family(tmp_path):
+    (tmp_path / "stages").mkdir()
+    _stage_yaml(tmp_path / "stages")
+    cfg_path = _write(tmp_path, "stage: {file: stages/s.yaml}\n")  # relative to the config file
+    cfg = load_config(cfg_path)
+    assert cfg.stage.file == str((tmp_path / "stages" / "s.yaml").resolve())
+    assert cfg.stage.nominal_model().wn_rad_s == 3141.6
+    assert cfg.stage.preset_loads() == [0.0, 1000.0]
+    b = build(cfg)
+    assert b.design.d == pytest.approx(-2 * 2.5e6 / 3141.6**2, rel=1e-12)
+    # the dump carries the models: it validates without the file
+    (tmp_path / "stages" / "s.yaml").unlink()
+    again = Config.model_validate(cfg.model_dump(mode="json"))
+    assert again.stage.model_for(500.0) == cfg.stage.model_for(500.0)
+
+
+def test_stage_flag_replaces_the_stage_and_the_nominal(tmp_path):
+    p = _stage_yaml(tmp_path)
+    cfg_path = _write(tmp_path, "controller: {nominal: {b0: 1.198e6, a1: 110.0, a0: 1.673e6}}\n"
+                                "stage: {presets: [{load_g: 0}]}\n")
+    cfg = load_config(cfg_path, stage_file=p)
+    assert cfg.controller.nominal is None and cfg.stage.nominal_model().sigma2 == 2.5e6
+    # without the flag the config's explicit nominal model is used
+    assert build(load_config(cfg_path)).design.model.sigma2 == 1.198e6
+
+
+def test_stage_file_with_rule_or_presets_is_refused(tmp_path):
+    p = _stage_yaml(tmp_path)
+    with pytest.raises(pydantic.ValidationError, match="presets"):
+        load_config(_write(tmp_path, f"stage: {{file: {p}, presets: [{{load_g: 0}}]}}\n"))
+
+
+def test_missing_stage_file_names_it(tmp_path):
+    with pytest.raises((FileNotFoundError, pydantic.ValidationError), match="nope.yaml"):
+        load_config(_write(tmp_path, "stage: {file: nope.yaml}\n"))
+
+
+def test_kt_safe_fraction_sets_kt_from_the_stable_set():
+    from mrairc_rt.control.discrete import is_stable
+
+    cfg = load_config(overrides={"controller": {"kt_safe_fraction": 0.5}})
+    b = build(cfg)
+    safe = b.limits.safe
+    assert b.design.kt == pytest.approx(0.5 * safe.kt_limit(b.design.kd), rel=1e-12)
+    # the bound is the discrete loop's: 10 % beyond it (the margin removed) some load of the envelope is unstable
+    kt_edge = safe.kt_limit(b.design.kd) / 0.8
+    plants = [cfg.stage.model_for(g) for g in range(0, 1501, 100)]
+    assert all(is_stable(p, b.design.d, b.design.kd, b.design.kt, cfg.ts_s, 1) for p in plants)
+    assert not all(is_stable(p, b.design.d, b.design.kd, 1.1 * kt_edge, cfg.ts_s, 1) for p in plants)
