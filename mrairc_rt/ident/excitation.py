@@ -43,6 +43,11 @@ class Excitation:
     def band_hz(self) -> tuple[float, float]:
         raise NotImplementedError  # pragma: no cover
 
+    def spec(self) -> dict:
+        """What rebuilds this excitation cheaply (``from_spec``): its parameters, and for a multisine its table
+        (float64 bytes): the expensive part is computed once, e.g. in the daemon's helper process."""
+        raise NotImplementedError  # pragma: no cover
+
     def signal(self) -> np.ndarray:
         """The whole excitation (offline helper, for tests and plots): ``next()`` from a fresh start."""
         k = self.k
@@ -103,6 +108,10 @@ class LogSweep(Excitation):
     def describe(self) -> dict:
         return {"kind": self.kind, "f_start_hz": self.f_start_hz, "f_stop_hz": self.f_stop_hz,
                 "duration_s": self.duration_s, "amplitude_v": self.amplitude_v, "fade_s": self.fade_s}
+
+    def spec(self) -> dict:
+        return {"kind": self.kind, "ts_s": self.ts_s, "f_start_hz": self.f_start_hz, "f_stop_hz": self.f_stop_hz,
+                "duration_s": self.n_samples * self.ts_s, "amplitude_v": self.amplitude_v, "fade_s": self.fade_s}
 
 
 def schroeder_phases(bins) -> np.ndarray:
@@ -180,9 +189,52 @@ class Multisine(Excitation):
     def band_hz(self) -> tuple[float, float]:
         return self.f_lo_hz, self.f_hi_hz
 
+    def spec(self) -> dict:
+        d = self.describe()
+        d.update(ts_s=self.ts_s, table=np.asarray(self._table, dtype=np.float64).tobytes(),
+                 period_samples=self.period_samples)
+        return d
+
+    @classmethod
+    def from_spec(cls, d: dict) -> "Multisine":
+        """The multisine of ``spec()`` without recomputing its table (a copy and a check: ~0.1 ms)."""
+        self = cls.__new__(cls)
+        table = np.frombuffer(bytes(d["table"]), dtype=np.float64)
+        N = int(d["period_samples"])
+        if len(table) != N or N < 2 or not int(d["periods"]) >= 2:
+            raise ValueError("multisine spec: the table does not match period_samples, or fewer than 2 periods")
+        if not (np.all(np.isfinite(table)) and np.max(np.abs(table)) <= 1.0001 * float(d["amplitude_v"])):
+            raise ValueError("multisine spec: table values outside the amplitude")
+        self.ts_s = float(d["ts_s"])
+        self._table = tuple(table.tolist())
+        self.period_samples = N
+        self.periods = int(d["periods"])
+        self.bins = tuple(int(b) for b in d["bins"])
+        self.amplitude_v = float(d["amplitude_v"])
+        self.crest_factor = float(d["crest_factor"])
+        self.f_lo_hz, self.f_hi_hz = float(d["f_lo_hz"]), float(d["f_hi_hz"])
+        self.lines = str(d["lines"])
+        self.lines_per_decade = int(d["lines_per_decade"] or 0)
+        self.fade_s = float(d["fade_s"])
+        self._nf = max(1, min(N // 2, int(round(self.fade_s / self.ts_s))))
+        self.n_samples = N * self.periods
+        self.reset()
+        return self
+
     def describe(self) -> dict:
         return {"kind": self.kind, "f_lo_hz": self.f_lo_hz, "f_hi_hz": self.f_hi_hz, "lines": self.lines,
                 "n_lines": len(self.bins), "period_s": self.period_samples * self.ts_s, "periods": self.periods,
                 "amplitude_v": self.amplitude_v, "crest_factor": self.crest_factor, "fade_s": self.fade_s,
                 "lines_per_decade": self.lines_per_decade if self.lines == "log" else None,
                 "bins": list(self.bins)}  # the excited DFT bins of one period (the estimator's lines)
+
+
+def excitation_from_spec(d: dict) -> Excitation:
+    """Rebuild an excitation from ``Excitation.spec()`` (raises ValueError for a bad spec)."""
+    kind = d.get("kind")
+    if kind == LogSweep.kind:
+        return LogSweep(float(d["ts_s"]), float(d["f_start_hz"]), float(d["f_stop_hz"]), float(d["duration_s"]),
+                        float(d["amplitude_v"]), fade_s=float(d["fade_s"]))
+    if kind == Multisine.kind:
+        return Multisine.from_spec(d)
+    raise ValueError(f"unknown excitation kind {kind!r}")

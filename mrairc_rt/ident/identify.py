@@ -17,7 +17,7 @@ from mrairc_rt.config import Config
 from mrairc_rt.ident.excitation import Excitation, LogSweep, Multisine
 from mrairc_rt.ident.fit import ModalFit, SecondOrderFit, fit_modal, fit_second_order, mode_response
 from mrairc_rt.ident.frf import Frf, estimate
-from mrairc_rt.ident.session import IdentSession, run_session
+from mrairc_rt.ident.session import IdentSession, Recording, run_session
 from mrairc_rt.ident.settings import IdentConfig
 from mrairc_rt.plant.models import SecondOrderModel, measure_peak, zoh_second_order
 from mrairc_rt.plant.stagefile import FitInfo, LoadEntry, ModelSpec, ModeSpec, StageFile
@@ -163,14 +163,50 @@ def prepare_session(cfg: Config, load_g: float, prior: SecondOrderModel | None =
     return s, notes
 
 
+def session_spec(session: IdentSession, prior: SecondOrderModel, notes: dict) -> dict:
+    """What rebuilds ``session`` cheaply in another process (``session_from_spec``): the excitation's spec (its
+    table computed), the operating point, the guards and the phases' lengths, the prior (for the closed-loop
+    IRC) and the planning notes. msgpack-able."""
+    s = session
+    return {"excitation": s.exc.spec(), "ts_s": s.ts_s, "u0_v": s.u0_v, "u_min_v": s.u_min_v, "u_max_v": s.u_max_v,
+            "y_min_um": s.y_min_um, "y_max_um": s.y_max_um, "ramp_s": s.n_ramp * s.ts_s,
+            "settle_s": s.n_settle * s.ts_s, "tail_s": s.n_tail * s.ts_s, "closed_loop": s.ctrl is not None,
+            "y_set_um": s.y_set_um, "prior": {"sigma2": prior.sigma2, "xi": prior.xi, "wn_rad_s": prior.wn_rad_s},
+            "notes": notes, "n_total": s.n_total}
+
+
+def session_from_spec(cfg: Config, d: dict) -> IdentSession:
+    """The session of ``session_spec`` (raises ValueError for a bad spec). Open loop this costs ~1 us per
+    excitation sample (the multisine's table is copied); closed loop also designs the low-gain IRC."""
+    from mrairc_rt.ident.excitation import excitation_from_spec  # noqa: PLC0415
+
+    exc = excitation_from_spec(d["excitation"])
+    if abs(float(d["ts_s"]) - cfg.ts_s) > 1e-15 or abs(exc.ts_s - cfg.ts_s) > 1e-15:
+        raise ValueError("identification spec: its sample time is not the loop's")
+    ctrl = None
+    if d["closed_loop"]:
+        pr = d["prior"]
+        ctrl = low_gain_irc(cfg, SecondOrderModel(float(pr["sigma2"]), float(pr["xi"]), float(pr["wn_rad_s"])))
+    return IdentSession(exc, cfg.ts_s, float(d["u0_v"]), u_min_v=float(d["u_min_v"]), u_max_v=float(d["u_max_v"]),
+                        y_min_um=float(d["y_min_um"]), y_max_um=float(d["y_max_um"]), ramp_s=float(d["ramp_s"]),
+                        settle_s=float(d["settle_s"]), tail_s=float(d["tail_s"]), controller=ctrl,
+                        y_set_um=None if d["y_set_um"] is None else float(d["y_set_um"]))
+
+
 def finish(cfg: Config, session: IdentSession, load_g: float, notes: dict | None = None, truth=None,
            wall_s: float = 0.0) -> LoadResult:
     """Offline: the recording of a finished session -> H1 estimate -> fits (raises if the session aborted)."""
-    ic = cfg.ident
     rec = session.recording(cfg.loop.compute_delay_samples, load_g=load_g)
     if rec.aborted:
         raise ValueError(f"identification at {load_g:g} g aborted ({rec.aborted}): the stage left the stroke guard "
                          f"{session.y_min_um:g}-{session.y_max_um:g} um; lower ident.excitation.amplitude_v")
+    return finish_recording(cfg, rec, load_g, notes, truth, wall_s)
+
+
+def finish_recording(cfg: Config, rec: Recording, load_g: float, notes: dict | None = None, truth=None,
+                     wall_s: float = 0.0) -> LoadResult:
+    """A session's recording -> H1 estimate -> fits (also the daemon's helper process, from the live command)."""
+    ic = cfg.ident
     frf = estimate(rec, ic.coherence_min, ic.segment_s, ic.overlap)
     fit, modal = analyse(frf, ic, load_g)
     nl = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in (notes or {}).items()]

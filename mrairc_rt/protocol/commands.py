@@ -53,6 +53,7 @@ SPEC: dict[str, dict[str, P]] = {
     "reset_fault": {},
     "reset_stats": {},
     "config": {},
+    "identify": {"load_g": P("number", lo=0.0, hi=1500.0, unit="g")},
     "shutdown": {},
 }
 
@@ -238,7 +239,12 @@ ALLOWED = {
 }
 
 
-def check_state(cmd: str, state: str, scan_active: bool = False, fault_reason: str | None = None) -> None:
+#: commands accepted while a live identification drives the loop (stop aborts it)
+DURING_IDENTIFY = frozenset({"status", "config", "stop", "reset_stats", "shutdown"})
+
+
+def check_state(cmd: str, state: str, scan_active: bool = False, fault_reason: str | None = None,
+                identifying: bool = False) -> None:
     """Raise ProtocolError when ``cmd`` is not allowed in the loop's current state."""
     allowed = ALLOWED.get(state, frozenset({"status"}))
     if cmd not in allowed:
@@ -250,7 +256,9 @@ def check_state(cmd: str, state: str, scan_active: bool = False, fault_reason: s
         if cmd == "reset_fault":
             raise ProtocolError("reset_fault: the loop is not in fault")
         raise ProtocolError(f"{cmd}: not allowed in state {state}")
-    if scan_active and cmd in ("start_scan", "set_setpoint"):
+    if scan_active and cmd in ("start_scan", "set_setpoint", "identify"):
         raise ProtocolError(f"{cmd}: a scan is running; send stop first")
+    if identifying and state == "run" and cmd not in DURING_IDENTIFY:
+        raise ProtocolError(f"{cmd}: an identification is running; wait for it or send stop")
 
 

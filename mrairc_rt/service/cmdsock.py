@@ -19,6 +19,7 @@ from mrairc_rt import protocol as proto
 MAX_BODY_FRAMES = 4  # a request is one frame; a few more are read to say so
 MAX_ENVELOPE_FRAMES = 8  # routing identities (a ROUTER behind proxies adds some)
 DISCARD_PER_STEP = 256  # frames of a refused many-frame request dropped per spare-time step
+MAX_DEFERRED = 4  # replies that come later (identify), at most this many waiting
 
 
 class CommandSocket:
@@ -33,6 +34,7 @@ class CommandSocket:
         self.reply_drops = 0
         self.discarded_frames = 0
         self.job = None  # (envelope, generator) of a reply built over several steps
+        self.deferred: list = []  # (envelope, commands.Deferred): replies that come later
         self._discard: list | None = None  # envelope of a request whose extra frames are being discarded
         self._events = s.getsockopt
 
@@ -96,6 +98,20 @@ class CommandSocket:
             self.sock.send_multipart(env + [raw], flags=zmq.NOBLOCK)
         except zmq.ZMQError:
             self.reply_drops += 1
+
+    def defer(self, env: list, d) -> None:
+        if len(self.deferred) >= MAX_DEFERRED:
+            self.reply(env, proto.error_reply(f"too many replies pending (at most {MAX_DEFERRED}); try again"))
+        else:
+            self.deferred.append((env, d))
+
+    def answer_deferred(self) -> None:
+        """Send the deferred replies that are ready (spare time, every tick while any wait)."""
+        for item in list(self.deferred):
+            r = item[1].poll()
+            if r is not None:
+                self.deferred.remove(item)
+                self.reply(item[0], r)
 
     def close(self) -> None:
         self.sock.close(0)

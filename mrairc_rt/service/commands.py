@@ -21,6 +21,16 @@ from mrairc_rt.service.cycle import Cycle
 from mrairc_rt.service.timing import TimingStats
 
 
+class Deferred:
+    """A reply that comes later (the live identification's): ``poll()`` returns None until it is ready, then the
+    reply. The command socket keeps at most ``cmdsock.MAX_DEFERRED`` of them; others are answered meanwhile."""
+
+    __slots__ = ("poll",)
+
+    def __init__(self, poll) -> None:
+        self.poll = poll
+
+
 class CommandService:
     def __init__(self, cycle: Cycle, timing: TimingStats, bounds: proto.Bounds, *, max_request_bytes: int,
                  static: dict | None = None, live=None, cfg=None) -> None:
@@ -33,6 +43,7 @@ class CommandService:
         self._static_packed = proto.pack_map_items(self.static) if self.static else (b"", 0)
         self.live = live or (lambda: {})  # the daemon's own live status fields (telemetry, commands, ...)
         self.saturation = None  # service.faults.SaturationMonitor (the daemon sets it)
+        self.ident = None  # service.identify.IdentJobs (the daemon sets it)
         self.shutdown_requested = False
         self.handled = 0
         self.errors = 0
@@ -54,7 +65,8 @@ class CommandService:
             p = proto.validate(cmd, params, self.bounds)
             cy = self.cycle
             active = cy.log.active
-            proto.check_state(cmd, cy.state_name, cy.player.scan is not None, active["reason"] if active else None)
+            proto.check_state(cmd, cy.state_name, cy.player.scan is not None, active["reason"] if active else None,
+                              self.ident is not None and self.ident.active)
             return self._handlers[cmd](p)
         except ProtocolError as e:
             self.errors += 1
@@ -95,7 +107,9 @@ class CommandService:
             last_scan=None if ls is None else {k: ls.get(k) for k in ("scan_id", "state", "metrics", "controller_end",
                                                                      "load_g")},
             hal=cy.hal.info(), timing=timing, faults=cy.log.as_status(),
-            saturation=None if self.saturation is None else self.saturation.as_status())
+            saturation=None if self.saturation is None else self.saturation.as_status(),
+            identify=None if self.ident is None else self.ident.as_status(),
+            last_identify=None if self.ident is None else self.ident.last)
         d.update(self.live())
         d.update(self._gains())
         return d
@@ -204,7 +218,35 @@ class CommandService:
     def _cmd_stop(self, p: dict) -> dict:
         cy = self.cycle
         what = cy.player.abort("stop command", cy.seq)
+        if self.ident is not None and self.ident.abort("stop command"):
+            what = "identify"
         return proto.ok_reply("stop", stopped=what, y_d_um=cy.player.ref)
+
+    def _cmd_identify(self, p: dict):
+        """Identify the stage where it is (the live ``identify``, service/identify.py); the reply comes with the
+        fit, after the session (a few seconds)."""
+        cy = self.cycle
+        if self.ident is None:
+            raise ProtocolError("identify: not available in this service")
+        if cy.player.busy:
+            raise ProtocolError("identify: a move is running; wait for it or send stop")
+        load = p.get("load_g")
+        if load is None:
+            load = self.true_load()
+        if load is None:
+            load = float(cy.ctrls.gains().get("load_est_g") or 0.0)
+        jid = self.ident.start(load)
+        ident = self.ident
+
+        def poll():
+            if ident.active and ident.job_id == jid:
+                return None
+            r = ident.result or {"error": "no result"}
+            if "error" in r:
+                return proto.error_reply(f"identify: {r['error']}", "identify")
+            return proto.ok_reply("identify", id=jid, load_g=load, result=r)
+
+        return Deferred(poll)
 
     # ---- the stage and the loop -----------------------------------------------------------------------------------
     def _cmd_set_load(self, p: dict) -> dict:

@@ -48,14 +48,28 @@ class ControllerSlot:
     def __init__(self, controllers: dict, initial: str) -> None:
         self.by_name = dict(controllers)
         self.adaptive = next((c for c in self.by_name.values() if c.adaptive), None)
-        self.active = self.by_name[initial]
+        self._active = self.by_name[initial]
+        self._override = None  # a stand-in driving the loop for a while (the live identification)
+
+    @property
+    def active(self):
+        return self._override if self._override is not None else self._active
+
+    @property
+    def selected(self):
+        """The controller that runs when no stand-in does."""
+        return self._active
+
+    def override(self, ctrl) -> None:
+        """A stand-in (``service.identify.IdentController``) drives the loop until ``override(None)``."""
+        self._override = ctrl
 
     def switch(self, name: str):
         """Make ``name`` active; it continues from the old one's states (take_over). Returns the old one."""
-        new, old = self.by_name[name], self.active
+        new, old = self.by_name[name], self._active
         if new is not old:
             new.take_over(old)
-            self.active = new
+            self._active = new
         return old
 
     def reset(self, y_um: float, u_v: float, y_d_um: float) -> None:

@@ -39,6 +39,7 @@ from mrairc_rt.service.cmdsock import CommandSocket
 from mrairc_rt.service.commands import CommandService, static_status
 from mrairc_rt.service.cycle import ControllerSlot, Cycle, Rows
 from mrairc_rt.service.faults import SaturationMonitor
+from mrairc_rt.service.identify import IdentJobs
 from mrairc_rt.service.metrics_helper import MetricsWorker
 from mrairc_rt.service.player import Player
 from mrairc_rt.service.publisher import Publisher, block_bytes
@@ -73,7 +74,7 @@ class Daemon:
         self.rt_setup: rt.RtSetup | None = None
         self.rt_extra: list[rt.RtStep] = []
         self.ctx = self.cmdsock = self.pub_sock = self.publisher = self.worker = self.spare = self.scans = None
-        self.saturation = None
+        self.saturation = self.ident = None
 
     # ---- start-up --------------------------------------------------------------------------------------------------
     def _open_sockets(self) -> set[int]:
@@ -102,9 +103,12 @@ class Daemon:
         self.rt_extra.append(self.worker.step())
         self.saturation = SaturationMonitor(self.publisher.queue_event, lambda: cy.seq, cy.clock_s)
         self.commands.saturation = self.saturation
+        self.ident = IdentJobs(cy, self.worker, self.publisher.queue_event, self.cfg.model_dump(mode="json"),
+                               self.cfg)
+        self.commands.ident = self.ident
         self.spare = SpareTime(self.period_ns, publisher=self.publisher, cycle=cy, commands=self.commands,
                                cmdsock=self.cmdsock, timing=self.timing, scans=None, saturation=self.saturation,
-                               stats=self._stats)
+                               helper=self.worker, ident=self.ident, stats=self._stats)
         self.scans = ScanResults(cy, self.worker, self.publisher, self.spare.flush, self.commands.true_load,
                                  missed=lambda: self.timing.missed, saturated=lambda: self.saturation.samples)
         self.spare.scans = self.scans

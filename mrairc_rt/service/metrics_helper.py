@@ -1,5 +1,7 @@
-"""The scan metrics (Eqs. 21-22, ``control.metrics.scan_metrics``) cost milliseconds, so they run in a small
-helper *process*, fed over a ZeroMQ PAIR socket.
+"""Work that costs milliseconds runs in a small helper *process*, fed over a ZeroMQ PAIR socket: the scan metrics
+(Eqs. 21-22, ``control.metrics.scan_metrics``), and for the live ``identify`` command the session's planning
+(its excitation table) and the fit of its recording. A job is ``[meta map, binary frames...]`` with
+``meta["job"]`` naming it (``metrics`` by default); the reply is one map with the same ``job``.
 
 The channel is private to the daemon: an ``ipc://`` socket in a directory only the daemon's user can enter
 (``mkdtemp``, mode 0700), removed at close; nothing listens on the network. Every reply is validated
@@ -27,7 +29,9 @@ _WORKER_CODE = ("import sys; from mrairc_rt.service.metrics_helper import worker
                 "sys.exit(worker_main(sys.argv[1], int(sys.argv[2])))")
 #: the metrics a reply may carry, and their types
 METRIC_KEYS = {"max_um": float, "rms_um": float, "k_star": int, "k_max": int, "k_star_at_bound": bool}
-MAX_REPLY_BYTES = 4096
+MAX_REPLY_BYTES = 4 * 1024 * 1024  # an identification's excitation table is the largest (~0.1 MB)
+_UNPACK = dict(raw=False, max_str_len=65536, max_bin_len=MAX_REPLY_BYTES, max_array_len=100_000, max_map_len=256,
+               max_ext_len=0)
 
 
 def _set_pdeathsig() -> None:
@@ -55,8 +59,49 @@ def compute(meta: dict, yd: bytes, y: bytes) -> dict:
     return out
 
 
+def _ident_prepare(meta: dict, frames: list) -> dict:
+    from mrairc_rt.config import Config  # noqa: PLC0415
+    from mrairc_rt.ident.identify import prepare_session, session_spec  # noqa: PLC0415
+
+    cfg = Config.model_validate(meta["config"])
+    prior = cfg.stage.model_for(meta["load_g"])
+    s, notes = prepare_session(cfg, meta["load_g"], prior)
+    return {"spec": session_spec(s, prior, notes)}
+
+
+def _ident_fit(meta: dict, frames: list) -> dict:
+    import numpy as np  # noqa: PLC0415
+
+    from mrairc_rt.config import Config  # noqa: PLC0415
+    from mrairc_rt.ident.identify import finish_recording  # noqa: PLC0415
+    from mrairc_rt.ident.session import Recording  # noqa: PLC0415
+
+    cfg = Config.model_validate(meta["config"])
+    u, y, r = (np.frombuffer(f, dtype=np.float64).copy() for f in frames[:3])
+    rec = Recording(u=u, y=y, r=r, **meta["recording"])
+    return {"result": finish_recording(cfg, rec, meta["load_g"], meta.get("notes")).as_dict()}
+
+
+#: the jobs the helper runs besides the metrics: meta -> reply fields (an exception becomes ``error``)
+JOBS = {"ident_prepare": _ident_prepare, "ident_fit": _ident_fit}
+
+
+def run_job(frames: list) -> dict:
+    """One job's reply (the helper's loop; also the daemon's inline fallback for the metrics)."""
+    meta = msgpack.unpackb(frames[0], raw=False)
+    kind = meta.get("job", "metrics")
+    if kind == "metrics":
+        return compute(meta, frames[1], frames[2])
+    out = {"job": kind, "id": meta.get("id")}
+    try:
+        out.update(JOBS[kind](meta, frames[1:]))
+    except Exception as e:  # noqa: BLE001
+        out["error"] = f"{type(e).__name__}: {e}"
+    return out
+
+
 def worker_main(endpoint: str, parent_pid: int) -> int:
-    """Helper process: receives [meta, y_d bytes, y bytes], replies with scan_metrics as a msgpack map."""
+    """Helper process: receives [meta, binary frames...], replies with one msgpack map."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _set_pdeathsig()
     ctx = zmq.Context()
@@ -72,22 +117,39 @@ def worker_main(endpoint: str, parent_pid: int) -> int:
             frames = s.recv_multipart()
             if frames[0] == b"quit":
                 return 0
-            s.send(msgpack.packb(compute(msgpack.unpackb(frames[0]), frames[1], frames[2])))
+            s.send(msgpack.packb(run_job(frames), default=_json_default))
     finally:
         s.close()
         ctx.term()
 
 
-def validate_reply(raw: bytes, pending: set) -> dict:
-    """A reply from the helper, checked: a map with a pending ``scan_id`` and either ``metrics`` (the known keys,
-    each of its type, finite) or an ``error`` string. Raises ValueError saying what is wrong."""
+def _json_default(o):
+    import numpy as np  # noqa: PLC0415
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"cannot pack {type(o).__name__}")
+
+
+def decode_reply(raw: bytes) -> dict:
+    """A reply from the helper, decoded within bounds: a map. Raises ValueError saying what is wrong."""
     if not isinstance(raw, bytes) or len(raw) > MAX_REPLY_BYTES:
-        raise ValueError("metrics reply too large or not bytes")
+        raise ValueError("helper reply too large or not bytes")
     try:
-        d = msgpack.unpackb(raw, raw=False, max_str_len=1024, max_array_len=16, max_map_len=16)
+        d = msgpack.unpackb(raw, **_UNPACK)
     except Exception as e:  # noqa: BLE001 - any decoding error means a bad reply
-        raise ValueError(f"metrics reply is not msgpack ({type(e).__name__})") from None
-    if not isinstance(d, dict) or type(d.get("scan_id")) is not int or d["scan_id"] not in pending:
+        raise ValueError(f"helper reply is not msgpack ({type(e).__name__})") from None
+    if not isinstance(d, dict):
+        raise ValueError("helper reply is not a map")
+    return d
+
+
+def validate_reply(d: dict, pending: set) -> dict:
+    """A metrics reply, checked: a pending ``scan_id`` and either ``metrics`` (the known keys, each of its type,
+    finite) or an ``error`` string. Raises ValueError saying what is wrong."""
+    if type(d.get("scan_id")) is not int or d["scan_id"] not in pending:
         raise ValueError("metrics reply has no pending scan_id")
     if "error" in d:
         if not isinstance(d["error"], str) or set(d) != {"scan_id", "error"}:
@@ -135,27 +197,26 @@ class MetricsWorker:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
-    def submit(self, meta: dict, yd: bytes, y: bytes) -> bool:
+    def submit(self, meta: dict, *frames: bytes) -> bool:
         if not self.alive:
             return False
         try:
-            self.sock.send_multipart([msgpack.packb(meta), yd, y], flags=zmq.NOBLOCK)
+            self.sock.send_multipart([msgpack.packb(meta), *frames], flags=zmq.NOBLOCK)
             return True
         except zmq.Again:
             return False
 
-    def poll(self, pending: set) -> list[dict]:
-        """Replies waiting (validated; a bad one becomes ``{"scan_id": ..., "error": ...}`` when its scan is
-        known, else it is counted and dropped)."""
+    def poll(self) -> list[dict]:
+        """Replies waiting, decoded (bounded; one that does not decode is counted and given as
+        ``{"job": None, "error": ...}`` so that whoever waits can fail)."""
         out = []
         while self.sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
             raw = self.sock.recv(zmq.NOBLOCK)
             try:
-                out.append(validate_reply(raw, pending))
+                out.append(decode_reply(raw))
             except ValueError as e:
                 self.bad_replies += 1
-                if len(pending) == 1:  # one scan waits: this reply was meant for it
-                    out.append({"scan_id": next(iter(pending)), "error": f"bad reply from the metrics worker: {e}"})
+                out.append({"job": None, "error": f"bad reply from the helper: {e}"})
         return out
 
     def close(self) -> None:

@@ -62,12 +62,21 @@ class ScanResults:
                 self.result(metrics_helper.compute(meta, yd, y), inline=True)
         if not self.jobs:
             return
-        for res in self.worker.poll(set(self._sent)):
-            self.result(res, inline=False)
         now = self.clock()
         for sid, (t, meta, yd, y) in list(self._sent.items()):  # a worker that died or hangs: inline
             if not self.worker.alive or now - t > WORKER_TIMEOUT_S:
                 self.result(metrics_helper.compute(meta, yd, y), inline=True)
+
+    def on_reply(self, d: dict) -> None:
+        """A metrics reply from the helper (``job`` metrics, or undecodable): validated; a bad one marks the
+        metrics of the scan it must be for failed (the only one waiting), else it is dropped."""
+        try:
+            self.result(metrics_helper.validate_reply(d, set(self._sent)), inline=False)
+        except ValueError as e:
+            self.worker.bad_replies += 1
+            if len(self._sent) == 1:
+                self.result({"scan_id": next(iter(self._sent)), "error": f"bad reply from the metrics worker: {e}"},
+                            inline=False)
 
     def result(self, res: dict, inline: bool) -> None:
         sid = res.get("scan_id")

@@ -9,7 +9,8 @@ loaded machine):
     0. the drive's saturation (an event when it starts and ends);
     5. commands, looked for after every tick (~1 us): received, handled and answered while the budget
        allows, up to ``MAX_CMDS_PER_TICK``; a multi-step reply (status) goes on step by step;
-    6. results from the metrics worker (every 128 ticks);
+    6. results from the helper process (every 128 ticks): scan metrics, the live identification's plan and fit;
+       the identification's progress (every tick while one runs); deferred replies that are ready;
     7. one histogram's percentiles re-summarised into the cache;
     8. the stats topic (about once a second);
     9. a young-generation gc collection when garbage has accumulated (every 1024 ticks).
@@ -20,6 +21,8 @@ from __future__ import annotations
 import gc
 import time
 
+from mrairc_rt.service.commands import Deferred
+
 STARVE_TICKS = 2000  # budgeted work is forced after waiting this many ticks
 MAX_CMDS_PER_TICK = 4
 STATS_PERIOD_NS = 1_000_000_000
@@ -28,7 +31,7 @@ GC_YOUNG_THRESHOLD = 5000
 
 class SpareTime:
     def __init__(self, period_ns: int, *, publisher, cycle, commands, cmdsock, timing, scans, saturation,
-                 clk=time.perf_counter_ns, stats=None) -> None:
+                 helper=None, ident=None, clk=time.perf_counter_ns, stats=None) -> None:
         p = period_ns
         self.cmd_budget = min(70_000, int(0.7 * p))  # start a job only with at least this much time left
         self.step_budget = min(50_000, int(0.5 * p))
@@ -41,6 +44,8 @@ class SpareTime:
         self.timing = timing
         self.scans = scans  # service.scans.ScanResults: metrics jobs and their events
         self.saturation = saturation  # service.faults.SaturationMonitor
+        self.helper = helper  # service.metrics_helper.MetricsWorker: replies routed by job
+        self.ident = ident  # service.identify.IdentJobs
         self.stats = stats or (lambda: {})
         self.clk = clk
         self.signal = 0  # set by the signal handler
@@ -73,10 +78,16 @@ class SpareTime:
             self._on_signal()
         if self.pub.events and deadline - clk() > self.event_budget:
             self.pub.send_event()
+        if self.ident is not None and self.ident.active:
+            self.ident.step()
         self._commands(deadline)
+        if self.cmdsock.deferred:
+            self.cmdsock.answer_deferred()
         ticks = self.timing.ticks
         if ticks & 127 == 0:
             self.scans.poll()
+            if self.helper is not None:
+                self._route_replies()
         t = self.timing
         if t1 >= t.pct_next_ns and deadline - clk() > self.step_budget:
             t.refresh_step()
@@ -93,6 +104,14 @@ class SpareTime:
         if ticks & 1023 == 512 and gc.get_count()[0] > GC_YOUNG_THRESHOLD and deadline - clk() > self.gc_budget:
             gc.collect(0)
             self.gc_young_runs += 1
+
+    def _route_replies(self) -> None:
+        for d in self.helper.poll():
+            job = d.get("job")
+            if self.ident is not None and isinstance(job, str) and job.startswith("ident"):
+                self.ident.on_reply(d)
+            else:
+                self.scans.on_reply(d)
 
     def flush(self) -> None:
         cy = self.cycle
@@ -145,6 +164,8 @@ class SpareTime:
             reply = self.commands.handle(body)
             if isinstance(reply, (dict, bytes)):
                 sock.reply(env, reply)
+            elif isinstance(reply, Deferred):
+                sock.defer(env, reply)
             else:  # a generator: stepped in spare time (this tick's if it has room), replied when it returns
                 sock.job = (env, reply)
                 self._cmd_wait = 0
