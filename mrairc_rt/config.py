@@ -264,6 +264,51 @@ class LoopConfig(Strict):
     faults: FaultConfig = FaultConfig()
 
 
+class AuthConfig(Strict):
+    """``zmq.auth``: CURVE on the command and telemetry sockets, and who may do what (docs/protocol.md,
+    "Authentication"). Key files are read when the daemon starts (errors name the key below); a relative path
+    is taken from the daemon's working directory."""
+
+    enabled: bool = False
+    #: the daemon's key pair (``mrairc-rt keys server`` -> server.key_secret); clients need its public half
+    server_secret_file: str | None = None
+    #: allow-lists of client public keys: directories of ``NAME.key`` files (NAME shows in status) and/or Z85 keys
+    observers_dir: str | None = None
+    operators_dir: str | None = None
+    observers: tuple[str, ...] = ()
+    operators: tuple[str, ...] = ()
+    #: the daemon's own key pair is also an observer key (for a probe on the daemon's machine that can read the
+    #: server secret, e.g. the container's HEALTHCHECK: reading that file already lets one impersonate the daemon)
+    server_key_is_observer: bool = True
+    #: the control lease: an operator's lease ends this long after its last command (or after the end of the
+    #: trajectory that command started), unless renewed (``lease``) or given back (``release``)
+    lease_s: float = Field(30.0, gt=0, le=86400)
+    #: bind a non-loopback address without CURVE (anyone who can reach it may drive the stage); else the daemon
+    #: refuses to start
+    allow_insecure_non_loopback: bool = False
+
+    @field_validator("observers", "operators")
+    @classmethod
+    def _z85(cls, v: tuple[str, ...], info) -> tuple[str, ...]:
+        from mrairc_rt.protocol.keys import check_z85_key  # noqa: PLC0415
+
+        return tuple(check_z85_key(k, f"{info.field_name}[{i}]") for i, k in enumerate(v))
+
+    @model_validator(mode="after")
+    def _complete(self) -> "AuthConfig":
+        both = set(self.observers) & set(self.operators)
+        if both:
+            raise ValueError(f"key {sorted(both)[0]} is listed as observer and operator: give each key one role")
+        if self.enabled:
+            if not self.server_secret_file:
+                raise ValueError("enabled: true needs server_secret_file (the daemon's key pair; make one with "
+                                 "`mrairc-rt keys --dir DIR server`)")
+            if not (self.operators or self.operators_dir or self.observers or self.observers_dir):
+                raise ValueError("enabled: true needs at least one client key: operators_dir, operators, "
+                                 "observers_dir or observers")
+        return self
+
+
 class ZmqConfig(Strict):
     command_endpoint: str = "tcp://127.0.0.1:5555"
     telemetry_endpoint: str = "tcp://127.0.0.1:5556"
@@ -272,6 +317,7 @@ class ZmqConfig(Strict):
     #: what one subscriber that stops reading may cost: its queue (the PUB socket's SNDHWM) holds at most this
     #: many MB of the largest messages (full telemetry blocks)
     subscriber_queue_mb: float = Field(8.0, gt=0, le=1024)
+    auth: AuthConfig = AuthConfig()
 
 
 class ScanDefaults(Strict):

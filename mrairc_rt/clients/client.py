@@ -9,7 +9,11 @@
 
 ``Client`` methods return the daemon's reply map and raise ``DaemonError`` (with the daemon's message)
 when the reply has ``ok: false``, ``DaemonTimeout`` when no reply arrives in ``timeout`` seconds (the REQ
-socket is then rebuilt, so the client stays usable).
+socket is then rebuilt, so the client stays usable); ``DaemonAuthError`` (a DaemonTimeout) when the reason is
+that the daemon refused the handshake (an unknown CURVE key, CURVE on one side only).
+
+A daemon with ``zmq.auth.enabled`` (CURVE, docs/protocol.md "Authentication") needs ``curve=``: a
+``clients.keys.CurveKeys``, e.g. ``load_curve("alice.key_secret", "server.key")``.
 """
 
 from __future__ import annotations
@@ -62,19 +66,73 @@ def check_endpoint(endpoint, what: str = "endpoint") -> str:
     return endpoint
 
 
-def _connect(ctx: zmq.Context, kind: int, endpoint: str, options: tuple = ()) -> zmq.Socket:
-    """A socket of ``kind`` connected to ``endpoint``; closed again (LINGER 0) if anything fails, so a failed
-    connect never leaves a socket behind that would block ``ctx.term()``."""
+def _connect(ctx: zmq.Context, kind: int, endpoint: str, options: tuple = (), curve=None) -> zmq.Socket:
+    """A socket of ``kind`` connected to ``endpoint`` (as a CURVE client with ``curve``, a CurveKeys); closed
+    again (LINGER 0) if anything fails, so a failed connect never leaves a socket behind that would block
+    ``ctx.term()``."""
     s = ctx.socket(kind)
     try:
         s.setsockopt(zmq.LINGER, 0)
-        for opt, val in options:
+        for opt, val in options + (curve.socket_options() if curve is not None else ()):
             s.setsockopt(opt, val)
         s.connect(endpoint)
     except BaseException:
         s.close(0)
         raise
     return s
+
+
+class _Handshakes:
+    """The handshake outcomes of one socket (ZeroMQ's socket monitor), so that a refused key or a CURVE/NULL
+    mismatch is told apart from a daemon that is not there. ``explain()`` says what went wrong, or None."""
+
+    EVENTS = (zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+              | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
+
+    def __init__(self, sock: zmq.Socket, curve) -> None:
+        self.sock = sock
+        self.curve = curve
+        self.mon = sock.get_monitor_socket(self.EVENTS)
+        self.failed: tuple[int, int] | None = None  # (event, value) of the last failure
+        self.succeeded = False
+
+    def poll(self) -> None:
+        from zmq.utils.monitor import parse_monitor_message  # noqa: PLC0415
+
+        for _ in range(64):  # bounded: a reconnecting socket adds one pair of events per attempt
+            try:
+                ev = parse_monitor_message(self.mon.recv_multipart(zmq.NOBLOCK))
+            except (zmq.Again, zmq.ZMQError):
+                return
+            if ev["event"] == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+                self.succeeded, self.failed = True, None
+            else:
+                self.failed = (ev["event"], ev["value"])
+
+    def explain(self) -> str | None:
+        self.poll()
+        if self.failed is None:
+            return None
+        ev, value = self.failed
+        if ev == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+            who = f"this client's key {self.curve.public[:8]}..." if self.curve is not None else "this client"
+            return (f"the daemon refused the handshake (ZAP status {value}): {who} is in none of its allow-lists "
+                    f"(zmq.auth.operators_dir / observers_dir)")
+        if ev == zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL and value == zmq.PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH:
+            return ("handshake failed: security mechanism mismatch: " + (
+                "this client uses CURVE (--client-key/--server-key), the daemon does not" if self.curve is not None
+                else "the daemon requires CURVE (zmq.auth.enabled): give --client-key and --server-key"))
+        if self.curve is not None:
+            return (f"the CURVE handshake failed (event {ev}, value {value}): is --server-key the public key of the "
+                    f"daemon at this endpoint?")
+        return f"the handshake failed (event {ev}, value {value})"
+
+    def close(self) -> None:
+        try:
+            self.sock.disable_monitor()
+        except zmq.ZMQError:
+            pass
+        self.mon.close(0)
 
 
 class DaemonError(RuntimeError):
@@ -90,24 +148,35 @@ class DaemonTimeout(DaemonError, TimeoutError):
     """No reply within the timeout (daemon down, busy, or the request was dropped as oversize)."""
 
 
+class DaemonAuthError(DaemonTimeout):
+    """No reply because the daemon refused the handshake (unknown key, CURVE on one side only, wrong server
+    key); ``str(e)`` says which."""
+
+
 class Client:
     def __init__(self, command_endpoint: str = DEFAULT_COMMAND_ENDPOINT, timeout: float = 2.0,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, *, curve=None) -> None:
         self.endpoint = check_endpoint(command_endpoint, "command endpoint")
+        self.curve = curve  # clients.keys.CurveKeys, or None (no authentication)
         self.timeout = float(timeout)
         if not (self.timeout > 0 and self.timeout < float("inf")):
             raise ValueError(f"timeout must be a finite number of seconds > 0, got {timeout!r}")
         self._own_ctx = context is None
         self.ctx = context or zmq.Context()
         self._sock: zmq.Socket | None = None
+        self._hs: _Handshakes | None = None
 
     # ---- plumbing -------------------------------------------------------------------------------------
     def _socket(self) -> zmq.Socket:
         if self._sock is None:
-            self._sock = _connect(self.ctx, zmq.REQ, self.endpoint)
+            self._sock = _connect(self.ctx, zmq.REQ, self.endpoint, curve=self.curve)
+            self._hs = _Handshakes(self._sock, self.curve)
         return self._sock
 
     def _reset(self) -> None:
+        if self._hs is not None:
+            self._hs.close()
+            self._hs = None
         if self._sock is not None:
             self._sock.close(0)
             self._sock = None
@@ -119,7 +188,10 @@ class Client:
         s.send_multipart(frames)
         t = self.timeout if timeout is None else timeout
         if not s.poll(int(t * 1000)):
+            why = self._hs.explain() if self._hs is not None else None
             self._reset()
+            if why:
+                raise DaemonAuthError(f"no reply from {self.endpoint} within {t:g} s: {why}")
             raise DaemonTimeout(f"no reply from {self.endpoint} within {t:g} s")
         return proto.decode_message(s.recv())
 
@@ -141,6 +213,9 @@ class Client:
                 raise DaemonTimeout(f"no reply from {self.endpoint} within {timeout:g} s", "status")
             try:
                 return self.status(timeout=min(1.0, left))
+            except DaemonAuthError as e:  # refused: waiting longer will not help
+                e.cmd = "status"
+                raise
             except DaemonTimeout:
                 continue
 
@@ -182,6 +257,14 @@ class Client:
     def shutdown(self) -> dict:
         return self.request("shutdown")
 
+    def lease(self) -> dict:
+        """Take or renew the control lease (authentication on; docs/protocol.md, "The control lease")."""
+        return self.request("lease")
+
+    def release(self) -> dict:
+        """Give the control lease back."""
+        return self.request("release")
+
     def close(self) -> None:
         """Close the socket (LINGER 0: unsent requests are dropped) and, if the client made it, the context.
         Never blocks."""
@@ -202,13 +285,15 @@ class TelemetrySubscriber:
 
     def __init__(self, endpoint: str = DEFAULT_TELEMETRY_ENDPOINT,
                  topics: tuple[bytes, ...] = proto.TOPICS, context: zmq.Context | None = None,
-                 rcvhwm: int = 200000) -> None:
+                 rcvhwm: int = 200000, *, curve=None) -> None:
         self.endpoint = check_endpoint(endpoint, "telemetry endpoint")
+        self.curve = curve
         self._own_ctx = context is None
         self.ctx = context or zmq.Context()
         try:
             self.sock = _connect(self.ctx, zmq.SUB, endpoint,
-                                 ((zmq.RCVHWM, rcvhwm),) + tuple((zmq.SUBSCRIBE, t) for t in topics))
+                                 ((zmq.RCVHWM, rcvhwm),) + tuple((zmq.SUBSCRIBE, t) for t in topics), curve)
+            self._hs = _Handshakes(self.sock, curve)
         except BaseException:
             if self._own_ctx:
                 self.ctx.destroy(linger=0)
@@ -255,10 +340,16 @@ class TelemetrySubscriber:
             r = self.recv(0.2)
             if r is not None and r[0] == "tel":
                 return
-        raise TimeoutError(f"no telemetry from {self.endpoint} within {timeout:g} s")
+        why = self.handshake_error()
+        raise TimeoutError(f"no telemetry from {self.endpoint} within {timeout:g} s" + (f": {why}" if why else ""))
+
+    def handshake_error(self) -> str | None:
+        """Why the subscription cannot work (a refused handshake, a CURVE mismatch), or None."""
+        return self._hs.explain()
 
     def close(self) -> None:
         """Close the socket (LINGER 0) and, if the subscriber made it, the context. Never blocks."""
+        self._hs.close()
         self.sock.close(0)
         if self._own_ctx and not self.ctx.closed:
             self.ctx.destroy(linger=0)

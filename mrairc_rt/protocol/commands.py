@@ -53,10 +53,26 @@ SPEC: dict[str, dict[str, P]] = {
     "reset_fault": {},
     "reset_stats": {},
     "config": {},
+    "lease": {},
+    "release": {},
     "shutdown": {},
 }
 
 COMMANDS = tuple(SPEC)
+
+# ---- roles (docs/protocol.md, "Authentication") ---------------------------------------------------------------
+#: what an observer may send; an operator may send everything
+OBSERVER_COMMANDS = frozenset({"status", "config"})
+#: commands that change nothing in the loop: they neither need nor renew the control lease (``lease`` takes it
+#: by itself); every other command needs it when authentication is on
+LEASE_FREE = frozenset({"status", "config", "lease", "release"})
+
+
+def check_role(cmd: str, role: str | None) -> None:
+    """Raise ProtocolError when ``role`` ("observer", "operator"; None: authentication off) may not send ``cmd``."""
+    if role == "observer" and cmd not in OBSERVER_COMMANDS:
+        raise ProtocolError(f"{cmd}: not allowed for an observer key (observers may send "
+                            f"{', '.join(sorted(OBSERVER_COMMANDS))}; {cmd} needs an operator key)")
 
 
 @dataclass(frozen=True)
@@ -218,8 +234,8 @@ _EXTRA = {"set_gains": _v_set_gains, "set_setpoint": _v_set_setpoint, "start_sca
 ALLOWED = {
     "run": frozenset(COMMANDS) - {"reset_fault"},
     "fault": frozenset({"status", "reset_fault", "reset_stats", "stop", "shutdown", "set_controller",
-                        "set_gains", "adapt", "set_load", "config"}),
-    "stopping": frozenset({"status", "config"}),
+                        "set_gains", "adapt", "set_load", "config", "lease", "release"}),
+    "stopping": frozenset({"status", "config", "lease", "release"}),
 }
 
 

@@ -8,6 +8,11 @@ Bounded work per step, whatever a client sends:
 * ZeroMQ's ``MAXMSGSIZE`` drops an oversize frame before it is read; ``RCVHWM``/``SNDHWM`` bound the queues;
 * a reply is sent NOBLOCK (a client that does not read its replies loses them: counted in ``reply_drops``);
 * one multi-step reply (``status``) is in progress at a time.
+
+With authentication on (``users``: ZAP User-Id -> ``auth.Peer``), the first frame of a request is received
+without copying (``copy=False``) to read the User-Id that ZeroMQ attached to the connection at its handshake
+(``service/zapsock.py``); ``receive`` returns that peer with the request, and the command service decides what
+it may do.
 """
 
 from __future__ import annotations
@@ -22,8 +27,11 @@ DISCARD_PER_STEP = 256  # frames of a refused many-frame request dropped per spa
 
 
 class CommandSocket:
-    def __init__(self, ctx: zmq.Context, endpoint: str, max_message_bytes: int, hwm: int = 100) -> None:
+    def __init__(self, ctx: zmq.Context, endpoint: str, max_message_bytes: int, hwm: int = 100,
+                 users: dict | None = None) -> None:
         s = ctx.socket(zmq.ROUTER)
+        self.users = users  # ZAP User-Id -> auth.Peer (None: authentication off)
+        self.unknown_user = 0  # requests whose User-Id maps to no peer (refused)
         s.setsockopt(zmq.LINGER, 0)
         s.setsockopt(zmq.MAXMSGSIZE, int(max_message_bytes))
         s.setsockopt(zmq.RCVHWM, hwm)
@@ -50,13 +58,25 @@ class CommandSocket:
         return self._discard is not None
 
     def receive(self):
-        """One request: ``(envelope, body frames)``, or None (nothing complete yet, or a refused request being
-        discarded in steps). Never reads more than MAX_ENVELOPE_FRAMES + MAX_BODY_FRAMES + 1 frames."""
+        """One request: ``(envelope, body frames, peer)``, or None (nothing complete yet, or a refused request
+        being discarded in steps). Never reads more than MAX_ENVELOPE_FRAMES + MAX_BODY_FRAMES + 1 frames.
+        ``peer``: the sender's ``auth.Peer`` (None when authentication is off)."""
         s = self.sock
         if self._discard is not None:
             return self._discard_step()
+        peer = None
         try:
-            first = s.recv(zmq.NOBLOCK)
+            if self.users is None:
+                first = s.recv(zmq.NOBLOCK)
+            else:
+                fr = s.recv(zmq.NOBLOCK, copy=False)
+                try:
+                    peer = self.users.get(fr.get("User-Id"))
+                except zmq.ZMQError:  # no User-Id: not a connection our ZAP handler accepted
+                    peer = None
+                if peer is None:
+                    self.unknown_user += 1
+                first = fr.bytes
         except zmq.Again:
             return None
         env, body = [first], []
@@ -76,7 +96,7 @@ class CommandSocket:
                 return self._discard_step()
         if in_env:  # DEALER without delimiter: identity, then the body
             env, body = env[:1], env[1:]
-        return env, body
+        return env, body, peer
 
     def _discard_step(self):
         s = self.sock

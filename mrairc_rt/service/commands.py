@@ -17,14 +17,19 @@ from hal.base import CAP_TRUE_LOAD
 from mrairc_rt import protocol as proto
 from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S, plan_move, plan_scan
 from mrairc_rt.protocol import ProtocolError
+from mrairc_rt.service.auth import Peer
 from mrairc_rt.service.cycle import Cycle
+from mrairc_rt.service.lease import Lease
 from mrairc_rt.service.timing import TimingStats
 
 
 class CommandService:
     def __init__(self, cycle: Cycle, timing: TimingStats, bounds: proto.Bounds, *, max_request_bytes: int,
-                 static: dict | None = None, live=None, cfg=None) -> None:
+                 static: dict | None = None, live=None, cfg=None, lease: Lease | None = None) -> None:
         self.cycle = cycle
+        #: the control lease when authentication is on (None: every client may command, there are no roles)
+        self.lease = lease
+        self.peer: Peer | None = None  # who sent the request being handled (None: authentication off)
         self.cfg = cfg  # the daemon's validated configuration (``config``)
         self.timing = timing
         self.bounds = bounds
@@ -42,19 +47,33 @@ class CommandService:
         self._static_packed = proto.pack_map_items(self.static)
 
     # ---- dispatch --------------------------------------------------------------------------------------------
-    def handle(self, body: list):
-        """One request (its body frames) -> reply dict, encoded bytes, or a generator returning either."""
+    def handle(self, body: list, peer: Peer | None = None):
+        """One request (its body frames) -> reply dict, encoded bytes, or a generator returning either.
+        ``peer``: who sent it (the command socket maps the connection's ZAP User-Id to it); None when
+        authentication is off. With a peer, an observer may send only ``proto.OBSERVER_COMMANDS``, and an
+        operator's mutating command needs the control lease (taken or renewed when it succeeds)."""
         self.handled += 1
+        self.peer = peer
         cmd = None
         try:
             if len(body) != 1:
                 raise ProtocolError(f"a request must be exactly one frame (got {len(body)})")
             cmd, params = proto.decode_request(body[0], self.max_req)
+            if peer is None and self.lease is not None:
+                raise ProtocolError(f"{cmd}: unauthenticated connection")  # cannot happen: ZAP refused it
+            if peer is not None and cmd in proto.SPEC:
+                proto.check_role(cmd, peer.role)
             p = proto.validate(cmd, params, self.bounds)
             cy = self.cycle
             active = cy.log.active
             proto.check_state(cmd, cy.state_name, cy.player.scan is not None, active["reason"] if active else None)
-            return self._handlers[cmd](p)
+            lease = self.lease if peer is not None and cmd not in proto.LEASE_FREE else None
+            if lease is not None:
+                lease.check(peer, cmd)
+            reply = self._handlers[cmd](p)
+            if lease is not None:  # succeeded: the lease is the holder's for lease_s more (+ its trajectory)
+                lease.take(peer, extra_s=reply.get("duration_s", 0.0) if isinstance(reply, dict) else 0.0)
+            return reply
         except ProtocolError as e:
             self.errors += 1
             return proto.error_reply(str(e), cmd)
@@ -93,7 +112,10 @@ class CommandService:
             scan=None if sc is None else {k: sc[k] for k in ("scan_id", "state", "params")},
             last_scan=None if ls is None else {k: ls.get(k) for k in ("scan_id", "state", "metrics", "controller_end",
                                                                      "load_g")},
-            hal=cy.hal.info(), timing=timing, faults=cy.log.as_status())
+            hal=cy.hal.info(), timing=timing, faults=cy.log.as_status(),
+            control=None if self.lease is None else self.lease.status(),
+            peer=None if self.peer is None else {"role": self.peer.role, "user_id": self.peer.user_id,
+                                                 "name": self.peer.name})
         d.update(self.live())
         d.update(self._gains())
         return d
@@ -223,14 +245,33 @@ class CommandService:
             raise ProtocolError("config: this service was built without its configuration")
         return proto.ok_reply("config", config=self.cfg.model_dump(mode="json"))
 
+    def _cmd_lease(self, p: dict) -> dict:
+        """Take the control lease, or renew it (operators; refused while another operator holds it)."""
+        if self.lease is None:
+            return proto.ok_reply("lease", control=None, note="authentication is off: no lease is needed")
+        self.lease.check(self.peer, "lease")
+        self.lease.take(self.peer)
+        return proto.ok_reply("lease", control=self.lease.status())
+
+    def _cmd_release(self, p: dict) -> dict:
+        """Give the control lease back (refused when another operator holds it)."""
+        if self.lease is None:
+            return proto.ok_reply("release", released=False, control=None,
+                                  note="authentication is off: no lease is needed")
+        released = self.lease.release(self.peer)
+        return proto.ok_reply("release", released=released, control=self.lease.status())
+
     def _cmd_shutdown(self, p: dict) -> dict:
         self.shutdown_requested = True
         return proto.ok_reply("shutdown", ramp_to_safe_s=self.cycle.ramp_n * self.cycle.ts_s)
 
 
-def static_status(cfg, driver: str, rt_steps: list, endpoints: dict, bounds: proto.Bounds) -> dict:
-    """The parts of status that do not change once the loop runs (packed once)."""
+def static_status(cfg, driver: str, rt_steps: list, endpoints: dict, bounds: proto.Bounds,
+                  warnings: tuple = ()) -> dict:
+    """The parts of status that do not change once the loop runs (packed once); ``warnings``: start-up warnings
+    besides the real-time steps' (e.g. an unauthenticated non-loopback bind)."""
     return dict(version=proto.PROTOCOL_VERSION, pid=os.getpid(), driver=driver, rt=[s.as_dict() for s in rt_steps],
-                warnings=[s.warning for s in rt_steps if s.warning], endpoints=endpoints, rate_hz=cfg.loop.rate_hz,
+                warnings=list(warnings) + [s.warning for s in rt_steps if s.warning], endpoints=endpoints,
+                rate_hz=cfg.loop.rate_hz,
                 safe_u_v=float(cfg.hal.safe_u_v), ramp_um_s=bounds.ramp_um_s,
                 y_fault_um=[float(cfg.loop.y_fault_min_um), float(cfg.loop.y_fault_max_um)])

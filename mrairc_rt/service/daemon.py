@@ -9,6 +9,8 @@ that, in ONE thread, waits for the deadline, runs the cycle, records the timing 
     timing.py    histograms, counters, the percentile cache, the stall log
     publisher.py telemetry blocks, events, stats (PUB, NOBLOCK)
     commands.py  the command handlers, sans-I/O        cmdsock.py  the ROUTER socket, bounded receive
+    auth.py      bind addresses, keys by role, the ZAP decision (sans-I/O)   zapsock.py  the ZAP socket
+    lease.py     the operators' control lease (sans-I/O)
     spare.py     what runs between ticks, by priority  scans.py    finished scans and their metrics
     metrics_helper.py  the metrics worker process (private ipc channel, validated replies)
     rt.py        SCHED_FIFO, affinity, mlockall, cpu_dma_latency, gc (best effort, reported)
@@ -34,6 +36,7 @@ import zmq
 from hal.base import CAP_APPLIED_DRIVE, CAP_SETTABLE_LOAD
 from mrairc_rt import protocol as proto
 from mrairc_rt.service import rt
+from mrairc_rt.service.auth import AuthSetup, Zap
 from mrairc_rt.service.clock import DeadlineClock
 from mrairc_rt.service.cmdsock import CommandSocket
 from mrairc_rt.service.commands import CommandService, static_status
@@ -44,13 +47,15 @@ from mrairc_rt.service.publisher import Publisher, block_bytes
 from mrairc_rt.service.scans import ScanResults
 from mrairc_rt.service.spare import SpareTime
 from mrairc_rt.service.timing import TimingStats
+from mrairc_rt.service.lease import Lease
+from mrairc_rt.service.zapsock import ZapSocket, curve_server
 
 IO_PRIORITY_BELOW_LOOP = 40  # ZeroMQ's I/O thread runs SCHED_FIFO at the loop's priority minus this (>= 1)
 
 
 class Daemon:
     def __init__(self, cfg, command_endpoint: str | None = None, telemetry_endpoint: str | None = None,
-                 config_path: str | None = None) -> None:
+                 config_path: str | None = None, auth: AuthSetup | None = None) -> None:
         from mrairc_rt.wiring import build, build_controllers, build_hal, fault_monitor  # noqa: PLC0415
 
         self.cfg = cfg
@@ -67,8 +72,11 @@ class Daemon:
                            ramp_to_safe_samples=round(cfg.loop.ramp_to_safe_s / cfg.ts_s), ts_s=cfg.ts_s,
                            clock_s=lambda: (time.perf_counter_ns() - self.t_start_ns) * 1e-9)
         self.bounds = proto.Bounds.from_config(cfg, CAP_SETTABLE_LOAD in self.hal.capabilities)
+        self.auth = auth or AuthSetup(False)  # main() builds it (service.auth.setup_auth: keys read, binds checked)
         self.commands = CommandService(self.cycle, self.timing, self.bounds, live=self._live_status, cfg=cfg,
-                                       max_request_bytes=min(proto.MAX_REQUEST_BYTES, cfg.zmq.max_message_bytes))
+                                       max_request_bytes=min(proto.MAX_REQUEST_BYTES, cfg.zmq.max_message_bytes),
+                                       lease=Lease(self.auth.lease_s) if self.auth.enabled else None)
+        self.zap = None
         self.rt_setup: rt.RtSetup | None = None
         self.rt_extra: list[rt.RtStep] = []
         self.ctx = self.cmdsock = self.pub_sock = self.publisher = self.worker = self.spare = self.scans = None
@@ -78,11 +86,18 @@ class Daemon:
         z = self.cfg.zmq
         before = rt.thread_ids()
         self.ctx = zmq.Context(io_threads=1)
-        self.cmdsock = CommandSocket(self.ctx, self.command_endpoint, z.max_message_bytes)  # starts ZMQ's threads
+        a = self.auth
+        self.cmdsock = CommandSocket(self.ctx, self.command_endpoint, z.max_message_bytes,  # starts ZMQ's threads
+                                     users=a.ring.by_user_id if a.enabled else None)
         zmq_tids = rt.thread_ids() - before
+        if a.enabled:  # the ZAP handler first: libzmq lets every CURVE client in while none is bound
+            self.zap = ZapSocket(self.ctx, Zap(a.ring))
+            curve_server(self.cmdsock.sock, a.secret_key)
         self.command_endpoint = self.cmdsock.bind()
         t = self.ctx.socket(zmq.PUB)
         t.setsockopt(zmq.LINGER, 500)
+        if a.enabled:
+            curve_server(t, a.secret_key)
         # each subscriber's queue: at most zmq.subscriber_queue_mb of the largest messages (full blocks)
         t.setsockopt(zmq.SNDHWM, max(10, int(z.subscriber_queue_mb * 1e6 // block_bytes(z.telemetry_block))))
         t.bind(self.telemetry_endpoint)
@@ -99,13 +114,14 @@ class Daemon:
         self.worker = MetricsWorker(self.ctx)
         self.rt_extra.append(self.worker.step())
         self.spare = SpareTime(self.period_ns, publisher=self.publisher, cycle=cy, commands=self.commands,
-                               cmdsock=self.cmdsock, timing=self.timing, scans=None, stats=self._stats)
+                               cmdsock=self.cmdsock, timing=self.timing, scans=None, stats=self._stats,
+                               zap=self.zap)
         self.scans = ScanResults(cy, self.worker, self.publisher, self.spare.flush, self.commands.true_load,
                                  missed=lambda: self.timing.missed)
         self.spare.scans = self.scans
 
     def _close_sockets(self) -> None:
-        for part in (self.worker, self.cmdsock):
+        for part in (self.worker, self.cmdsock, self.zap):
             if part is not None:
                 part.close()
         if self.pub_sock is not None:
@@ -139,12 +155,14 @@ class Daemon:
             print(json.dumps({"event": "ready", "pid": os.getpid(), "command_endpoint": self.command_endpoint,
                               "telemetry_endpoint": self.telemetry_endpoint, "rate_hz": lc.rate_hz,
                               "driver": self.cfg.hal.driver, "controller": self.cycle.ctrl.name,
-                              "cpu": self.rt_setup.cpu, "warnings": warnings}), flush=True)
+                              "cpu": self.rt_setup.cpu, "auth": "curve" if self.auth.enabled else "none",
+                              "warnings": warnings}), flush=True)
             sys.stderr.flush()
             self.rt_extra.append(rt.freeze_gc())
             self.commands.set_static(static_status(
                 self.cfg, self.cfg.hal.driver, self.rt_extra + self.rt_setup.steps,
-                {"command": self.command_endpoint, "telemetry": self.telemetry_endpoint}, self.bounds))
+                {"command": self.command_endpoint, "telemetry": self.telemetry_endpoint}, self.bounds,
+                self.auth.warnings))
             self._activate()
             self._loop()
             return self._teardown()
@@ -158,7 +176,7 @@ class Daemon:
         if any(s.name == "sched_fifo" and s.ok for s in self.rt_setup.steps):
             io_prio = max(1, lc.sched_fifo_priority - IO_PRIORITY_BELOW_LOOP)
             self.rt_setup.add(rt.fifo_threads(zmq_tids, io_prio, "ZeroMQ threads"))
-        warnings = [s.warning for s in self.rt_extra if s.warning] + self.rt_setup.warnings
+        warnings = list(self.auth.warnings) + [s.warning for s in self.rt_extra if s.warning] + self.rt_setup.warnings
         for w in warnings:
             print(f"mrairc-rt daemon: warning: {w}", file=sys.stderr)
         return warnings
@@ -212,6 +230,8 @@ class Daemon:
                              "reply_drops": s.reply_drops if s else 0,
                              "discarded_frames": s.discarded_frames if s else 0},
                 "metrics_worker": bool(self.worker and self.worker.alive),
+                "auth": dict(self.auth.status(), **(self.zap.zap.status() if self.zap else {}),
+                             unknown_user_requests=s.unknown_user if s else 0),
                 "gc_young_runs": self.spare.gc_young_runs if self.spare else 0}
 
     def _stats(self) -> dict:
@@ -303,7 +323,15 @@ def main(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001 - report config errors cleanly
         print(f"mrairc-rt daemon: bad configuration: {e}", file=sys.stderr)
         return 2
-    d = Daemon(cfg, args.command_endpoint, args.telemetry_endpoint, args.config)
+    from mrairc_rt.service.auth import setup_auth  # noqa: PLC0415
+
+    try:
+        auth = setup_auth(cfg.zmq.auth, {"command": args.command_endpoint or cfg.zmq.command_endpoint,
+                                         "telemetry": args.telemetry_endpoint or cfg.zmq.telemetry_endpoint})
+    except ValueError as e:  # a non-loopback bind without CURVE, or a key file that cannot be used
+        print(f"mrairc-rt daemon: {e}", file=sys.stderr)
+        return 2
+    d = Daemon(cfg, args.command_endpoint, args.telemetry_endpoint, args.config, auth)
     return d.run()
 
 

@@ -6,12 +6,14 @@ loaded machine):
     2. a trajectory that ended: a scan's partial block flushed, its samples handed to the metrics worker;
     3. a signal: the ramp to the safe value begins (a second one: straight to the safe value);
     4. one queued event;
-    5. commands, looked for after every tick (~1 us): received, handled and answered while the budget
+    5. with authentication on, CURVE handshakes waiting for ZAP (``zapsock``): answered while the budget
+       allows, up to ``MAX_ZAP_PER_TICK`` (one ZMQ_EVENTS call when none waits);
+    6. commands, looked for after every tick (~1 us): received, handled and answered while the budget
        allows, up to ``MAX_CMDS_PER_TICK``; a multi-step reply (status) goes on step by step;
-    6. results from the metrics worker (every 128 ticks);
-    7. one histogram's percentiles re-summarised into the cache;
-    8. the stats topic (about once a second);
-    9. a young-generation gc collection when garbage has accumulated (every 1024 ticks).
+    7. results from the metrics worker (every 128 ticks);
+    8. one histogram's percentiles re-summarised into the cache;
+    9. the stats topic (about once a second);
+    10. a young-generation gc collection when garbage has accumulated (every 1024 ticks).
 """
 
 from __future__ import annotations
@@ -21,13 +23,14 @@ import time
 
 STARVE_TICKS = 2000  # budgeted work is forced after waiting this many ticks
 MAX_CMDS_PER_TICK = 4
+MAX_ZAP_PER_TICK = 4
 STATS_PERIOD_NS = 1_000_000_000
 GC_YOUNG_THRESHOLD = 5000
 
 
 class SpareTime:
     def __init__(self, period_ns: int, *, publisher, cycle, commands, cmdsock, timing, scans, clk=time.perf_counter_ns,
-                 stats=None) -> None:
+                 stats=None, zap=None) -> None:
         p = period_ns
         self.cmd_budget = min(70_000, int(0.7 * p))  # start a job only with at least this much time left
         self.step_budget = min(50_000, int(0.5 * p))
@@ -37,6 +40,8 @@ class SpareTime:
         self.cycle = cycle
         self.commands = commands
         self.cmdsock = cmdsock
+        self.zap = zap  # zapsock.ZapSocket, or None (authentication off)
+        self._zap_wait = 0
         self.timing = timing
         self.scans = scans  # service.daemon.ScanResults: metrics jobs and their events
         self.stats = stats or (lambda: {})
@@ -68,6 +73,8 @@ class SpareTime:
             self._on_signal()
         if self.pub.events and deadline - clk() > self.event_budget:
             self.pub.send_event()
+        if self.zap is not None:
+            self._handshakes(deadline)
         self._commands(deadline)
         ticks = self.timing.ticks
         if ticks & 127 == 0:
@@ -106,6 +113,24 @@ class SpareTime:
         else:
             cy.stop_now()
 
+    def _handshakes(self, deadline: int) -> None:
+        """ZAP requests: each answer is a dict lookup, a Z85 encoding and a send, started only with the event
+        budget left; forced after STARVE_TICKS ticks of waiting (its time shows in ``spare_work_*``)."""
+        z = self.zap
+        if not z.pending():
+            self._zap_wait = 0
+            return
+        self._zap_wait += 1
+        clk = self.clk
+        for _ in range(MAX_ZAP_PER_TICK):
+            if not (deadline - clk() > self.event_budget or self._zap_wait > STARVE_TICKS):
+                return
+            if not z.step():
+                break
+            self._zap_wait = 0
+            if not z.pending():
+                break
+
     def _commands(self, deadline: int) -> None:
         """Commands: looked for after every tick, answered in this tick's spare time while it has room; a reply
         built in steps goes on in the same tick, one budget check per step."""
@@ -136,8 +161,8 @@ class SpareTime:
         t0 = self.clk()
         got = sock.receive()
         if got is not None:
-            env, body = got
-            reply = self.commands.handle(body)
+            env, body, peer = got
+            reply = self.commands.handle(body, peer)
             if isinstance(reply, (dict, bytes)):
                 sock.reply(env, reply)
             else:  # a generator: stepped in spare time (this tick's if it has room), replied when it returns
