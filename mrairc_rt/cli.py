@@ -24,6 +24,10 @@ COMMANDS = (
     ("record", "mrairc_rt.clients.recorder", "record the telemetry stream", "add_arguments", "main"),
     ("export", "mrairc_rt.clients.export", "convert a recording to HDF5 (NeXus-like), NPZ or CSV, streaming",
      "add_arguments", "main"),
+    ("keys", "mrairc_rt.clients.keys", "make CURVE key pairs for the daemon and its clients (secrets mode 0600)",
+     "add_arguments", "main"),
+    ("probe", "mrairc_rt.clients.probe", "one status request with a short timeout: exit 0 when the loop runs "
+                                         "(a health check)", "add_arguments", "main"),
 )
 BENCH = (
     ("sim", "mrairc_rt.study.bench_sim", "controller + emulator cost per tick, and the reproduction's wall time"),

@@ -6,7 +6,7 @@
 
 Each NAME makes ``DIR/NAME.key`` (the public key, mode 0644: give it away) and ``DIR/NAME.key_secret`` (public and
 secret key, mode 0600: it stays with its owner; the directory is made mode 0700). ``--role`` also copies the
-public file into ``DIR/operators/`` or ``DIR/observers/``, the directories a daemon's ``zmq.auth.operators_dir`` /
+public file into ``DIR/operators/`` or ``DIR/observers/`` (making both), the directories a daemon's ``zmq.auth.operators_dir`` /
 ``observers_dir`` name. Existing keys are never overwritten unless ``--force``.
 
 Clients: ``load_curve(client_secret_file, server_public_file)`` -> ``CurveKeys``, passed as
@@ -98,8 +98,9 @@ def main(args: argparse.Namespace) -> int:
         pub, sec, key = write_key_pair(d, name, overwrite=args.force)
         entry = {"name": name, "public_file": str(pub), "secret_file": str(sec), "public_key": key}
         if args.role:
+            for sub in ROLE_DIRS.values():  # both, so a daemon's operators_dir and observers_dir exist
+                (d / sub).mkdir(mode=0o755, exist_ok=True)
             rd = d / ROLE_DIRS[args.role]
-            rd.mkdir(mode=0o755, exist_ok=True)
             dst = rd / pub.name
             if dst.exists() and not args.force:
                 raise ValueError(f"{dst} exists; refusing to overwrite a key (pass --force to replace it)")
@@ -119,3 +120,16 @@ def main(args: argparse.Namespace) -> int:
           "(--server-key). Allow a client by putting its NAME.key in the daemon's zmq.auth.operators_dir or "
           "observers_dir (docs/protocol.md, \"Authentication\").", file=sys.stderr)
     return 0
+
+
+def release_quietly(client) -> None:
+    """A tool's last word to a daemon with authentication: give the control lease back (when its key holds it),
+    so another operator need not wait for it to expire. Best effort, at most a second; nothing without CURVE."""
+    if getattr(client, "curve", None) is None:
+        return
+    from mrairc_rt.clients.client import DaemonError  # noqa: PLC0415
+
+    try:
+        client.request("release", timeout=min(1.0, client.timeout))
+    except DaemonError:
+        pass

@@ -6,6 +6,7 @@ and plot y, the tracking error, kd and kt against time.
                      [--controllers irc,mrairc] [--out load_step.png] [--json]
                      [--hold-s S] [--adapt-reset] [--no-plot] [--no-restore]
                      [--command-endpoint URL] [--telemetry-endpoint URL] [--timeout S]
+                     [--client-key FILE --server-key FILE]
 
 (``scripts/load_step.py`` in a checkout is the same program.) The figure goes to ``load_step.png`` in the
 current directory unless --out says otherwise. docs/figures/load_step.png was made with the defaults,
@@ -28,6 +29,8 @@ last sample before the step, ``kd_after``/``kt_after`` at the last sample of the
 panel is delay-compensated with each controller's k* from its "before" interval.
 
 The daemon's load and controller are put back as they were when the script ends (``--no-restore``: don't).
+--client-key/--server-key: CURVE keys for a daemon with authentication (an operator key; the control lease
+it takes is given back at the end, docs/protocol.md).
 --json prints one object: {"params", "steps_requested", "out", "controllers": {name: {"rms_before_um",
 "max_before_um", "rms_after_um", "max_after_um", "kd_before", "kd_after", "kt_before", "kt_after", "samples",
 "gaps", "missing", "steps", "k_star_before", "k_star_after", "finished", ...}}}.
@@ -50,6 +53,7 @@ from mrairc_rt import protocol as proto
 from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _endpoint, _nonneg, _positive
 from mrairc_rt.clients.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
                                       DaemonTimeout, TelemetrySubscriber)
+from mrairc_rt.clients.keys import add_key_arguments, curve_from_args, release_quietly
 from mrairc_rt.control.metrics import scan_metrics
 
 DEFAULT_OUT = "load_step.png"
@@ -94,12 +98,17 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="URL")
     p.add_argument("--timeout", type=_positive("--timeout"), default=5.0, metavar="S",
                    help="command timeout, and how long to wait for the daemon's first reply, s")
+    add_key_arguments(p)
     return p
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = build_parser()
     a = p.parse_args(argv)
+    try:
+        a.curve = curve_from_args(a)
+    except ValueError as e:  # a missing or unusable key file: a usage error, exit 2
+        p.error(str(e))
     a.controllers = [c.strip() for c in a.controllers.split(",") if c.strip()]
     bad = [c for c in a.controllers if c not in CONTROLLERS]
     if not a.controllers or bad or len(set(a.controllers)) != len(a.controllers):
@@ -378,7 +387,8 @@ def print_table(results: dict, a: argparse.Namespace) -> None:
 def main(argv=None) -> int:
     a = parse_args(argv)
     runs: list[dict] = []
-    with Client(a.command_endpoint, a.timeout) as c, TelemetrySubscriber(a.telemetry_endpoint) as sub:
+    with Client(a.command_endpoint, a.timeout, curve=a.curve) as c, \
+            TelemetrySubscriber(a.telemetry_endpoint, curve=a.curve) as sub:
         try:
             try:
                 st0 = c.wait_ready(timeout=a.timeout)
@@ -397,6 +407,7 @@ def main(argv=None) -> int:
                         c.set_controller(st0["controller"])
                     except DaemonError:
                         pass
+                release_quietly(c)
         except LoadStepError as e:
             print(f"load_step: {e}", file=sys.stderr)
             return 2

@@ -306,13 +306,13 @@ def make_meta(*, telemetry_endpoint: str, topics: list[str], command_endpoint: s
     })
 
 
-def _daemon_status(endpoint: str, timeout_s: float) -> tuple[dict | None, str | None]:
+def _daemon_status(endpoint: str, timeout_s: float, curve=None) -> tuple[dict | None, str | None]:
     """The daemon's ``status`` reply with its whole configuration (``config`` command) under ``config``, or
-    (None, why not)."""
+    (None, why not). ``curve``: the client's CurveKeys for a daemon with authentication."""
     from mrairc_rt.clients.client import Client, DaemonError  # noqa: PLC0415
 
     try:
-        with Client(endpoint, timeout_s) as c:
+        with Client(endpoint, timeout_s, curve=curve) as c:
             st = dict(c.status())
             st["config"] = c.request("config")["config"]
     except DaemonError as e:
@@ -360,14 +360,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warn-after-s", type=_positive("--warn-after-s"), default=5.0, metavar="S",
                         help="warn on stderr when nothing has arrived for this long, s")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr (warnings are still printed)")
+    from mrairc_rt.clients.keys import add_key_arguments  # noqa: PLC0415
+
+    add_key_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     """Exit status: 0 recorded, 1 nothing at all was received, 2 bad arguments."""
     import zmq  # noqa: PLC0415
 
-    from mrairc_rt.clients.client import check_endpoint  # noqa: PLC0415
+    from mrairc_rt.clients.client import _Handshakes, check_endpoint  # noqa: PLC0415
+    from mrairc_rt.clients.keys import curve_from_args  # noqa: PLC0415
 
+    curve = curve_from_args(args)  # a missing or unusable key file: KeyFileError (exit 2), before anything starts
     cfg = None
     if args.config:
         from mrairc_rt.config import load_config  # noqa: PLC0415
@@ -389,7 +394,7 @@ def main(args: argparse.Namespace) -> int:
 
     status, status_error = None, None
     if cmd_ep is not None and not args.no_status:
-        status, status_error = _daemon_status(cmd_ep, args.status_timeout)
+        status, status_error = _daemon_status(cmd_ep, args.status_timeout, curve)
         if status_error:
             warn(f"no status from {cmd_ep} ({status_error}); recording without the daemon's state")
     stop = {"flag": False}
@@ -403,12 +408,17 @@ def main(args: argparse.Namespace) -> int:
     s = ctx.socket(zmq.SUB)
     received = 0
     w = None
+    hs = None
+    refused = None
     seq = proto.SeqTracker()
     try:
         s.setsockopt(zmq.LINGER, 0)
         s.setsockopt(zmq.RCVHWM, 200000)
         for t in topics:
             s.setsockopt(zmq.SUBSCRIBE, t.encode())
+        for opt, val in curve.socket_options() if curve is not None else ():
+            s.setsockopt(opt, val)
+        hs = _Handshakes(s, curve)
         s.connect(ep)
         w = RecordingWriter(args.out, 1.0 if args.fsync else None)
         arg_map = {k: v for k, v in vars(args).items() if k != "fn" and not callable(v)}
@@ -426,6 +436,10 @@ def main(args: argparse.Namespace) -> int:
                 if not warned and time.monotonic() - t_last >= args.warn_after_s:
                     warned = True
                     what = "nothing received" if not received else "nothing more received"
+                    why = hs.explain()
+                    if why:  # a refused key or a CURVE mismatch: waiting longer will not help
+                        refused = why
+                        break
                     warn(f"{what} from {ep} for {args.warn_after_s:g} s: is a daemon running and publishing there "
                          f"(--telemetry-endpoint)? Still waiting.")
                 continue
@@ -448,11 +462,16 @@ def main(args: argparse.Namespace) -> int:
     finally:
         if w is not None:
             w.close()
+        if hs is not None:
+            hs.close()
         s.close(0)
         ctx.destroy(linger=0)
     print(json.dumps({"out": args.out, "records": w.records, "bytes": w.bytes, "messages": received,
                       "blocks": seq.blocks, "samples": seq.samples, "gaps": seq.gaps, "missing": seq.missing,
                       "endpoint": ep, "command_endpoint": cmd_ep, "status_stored": status is not None}))
+    if refused:
+        print(f"record: error: no telemetry from {ep}: {refused}", file=sys.stderr)
+        return 1
     if not received:
         warn(f"no message received from {ep}: the recording holds only its metadata record")
         return 1

@@ -2,6 +2,7 @@
 
     mrairc-scan --freq-hz 10 --amplitude-um 2 --periods 5 [--offset-um 10] [--controller mrairc]
                 [--load-g 1000] [--json] [--command-endpoint URL] [--telemetry-endpoint URL] [--timeout S]
+                [--client-key FILE --server-key FILE]
 
 (``scripts/scan.py`` in a checkout is the same program.)
 
@@ -11,6 +12,8 @@ its scan_finished event, are printed alongside). --json prints one object:
 {"max_um", "rms_um", "samples", "gaps", "controller", "load_g", ..., "daemon": {...}}.
 --timeout bounds every command and the wait for the daemon's first reply: a daemon that does not answer is
 reported after that long ("no reply from URL within 1 s"), exit status 2.
+--client-key/--server-key: CURVE keys for a daemon with authentication (an operator key; the control lease
+it takes is given back at the end, docs/protocol.md).
 Exit status: 0 done, 1 scan aborted / incomplete, 2 daemon error, timeout or bad arguments.
 """
 
@@ -24,6 +27,7 @@ import sys
 from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _endpoint, _nonneg, _positive
 from mrairc_rt.clients.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
                                       DaemonTimeout, TelemetrySubscriber, run_scan)
+from mrairc_rt.clients.keys import add_key_arguments, curve_from_args, release_quietly
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,11 +50,18 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="URL")
     p.add_argument("--timeout", type=_positive("--timeout"), default=5.0, metavar="S",
                    help="command timeout, and how long to wait for the daemon's first reply, s")
+    add_key_arguments(p)
     return p
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    return build_parser().parse_args(argv)
+    p = build_parser()
+    a = p.parse_args(argv)
+    try:
+        a.curve = curve_from_args(a)
+    except ValueError as e:  # a missing or unusable key file: a usage error, exit 2
+        p.error(str(e))
+    return a
 
 
 def _finite(x):
@@ -59,7 +70,8 @@ def _finite(x):
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    with Client(a.command_endpoint, a.timeout) as c, TelemetrySubscriber(a.telemetry_endpoint) as sub:
+    with Client(a.command_endpoint, a.timeout, curve=a.curve) as c, \
+            TelemetrySubscriber(a.telemetry_endpoint, curve=a.curve) as sub:
         try:
             c.wait_ready(timeout=a.timeout)
             if a.controller:
@@ -70,6 +82,7 @@ def main(argv=None) -> int:
                 c.adapt("reset")
             rec = run_scan(c, sub, freq_hz=a.freq_hz, amplitude_um=a.amplitude_um, periods=a.periods,
                            offset_um=a.offset_um, hold_s=a.hold_s)
+            release_quietly(c)
         except DaemonTimeout as e:
             hint = ("; is a daemon running there? (`mrairc-rt daemon`, or pass --command-endpoint)"
                     if e.cmd == "status" else "")

@@ -21,6 +21,11 @@ scheduling is SCHED_OTHER unless ``--client-fifo PRIO`` or ``--client-slice-us U
 busy CPU can wait up to a scheduler tick, 1/CONFIG_HZ, for each wake-up: that is the client's latency, not
 the daemon's, and these options tell the two apart).
 
+With CURVE: ``--set zmq.auth.enabled=true --set zmq.auth.server_secret_file=keys/server.key_secret --set
+zmq.auth.operators_dir=keys/operators --client-key keys/alice.key_secret --server-key keys/server.key`` (an
+operator key: the bench sends ``reset_stats`` and ``shutdown``); the subscriber, the request socket and the
+recorder then all use CURVE, so the same run measures the loop with authentication on.
+
 ``--vs-cyclictest`` then (after the daemon has exited, never concurrently) runs
 ``cyclictest -m -p <prio> -a <cpu> -i <period_us> -D <seconds> -h <max_us> -q`` on the same CPU at the same
 priority and period, parses its histogram the same way (1 us bins, numpy-style percentiles on the order
@@ -64,7 +69,10 @@ def _pct(values, q):
 # ---- the daemon under load -----------------------------------------------------------------------------
 def run_loop_bench(seconds: float, config: str | None = None, settings: list[str] | None = None,
                    cmd_rate: float = 100.0, warmup_s: float = 2.0, log=None, record: str | None = None,
-                   raw_out: str | None = None, client_slice_us: float = 0.0, client_fifo: int = 0) -> dict:
+                   raw_out: str | None = None, client_slice_us: float = 0.0, client_fifo: int = 0,
+                   curve=None, key_files: tuple[str, str] | None = None) -> dict:
+    """``curve``: the clients' CurveKeys (``key_files``: the same as (client secret, server public) files, for the
+    recorder)."""
     import zmq  # noqa: PLC0415
 
     from mrairc_rt import protocol as proto  # noqa: PLC0415
@@ -87,8 +95,9 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
             rt.confine_to_other_cpus(int(cpu))  # this process stays off the loop's CPU where possible
         log(f"daemon pid {ready['pid']} ready on CPU {cpu}; warnings: {ready.get('warnings') or 'none'}")
         if record:  # `mrairc-rt record` beside the subscriber (its own process; inherits the CPU mask)
+            keys = ["--client-key", key_files[0], "--server-key", key_files[1]] if key_files else []
             recorder = subprocess.Popen([sys.executable, "-m", "mrairc_rt.clients.recorder", "--out", record, "--quiet",
-                                         "--telemetry-endpoint", tel_ep], stdin=subprocess.DEVNULL,
+                                         "--telemetry-endpoint", tel_ep, *keys], stdin=subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             log(f"recorder pid {recorder.pid} -> {record}")
         ctx = zmq.Context()
@@ -96,12 +105,17 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
         sub.setsockopt(zmq.RCVHWM, 200000)
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.SUBSCRIBE, b"")
+        curve_opts = curve.socket_options() if curve is not None else ()
+        for opt, val in curve_opts:
+            sub.setsockopt(opt, val)
         sub.connect(tel_ep)
         req = None
 
         def new_req():
             s = ctx.socket(zmq.REQ)
             s.setsockopt(zmq.LINGER, 0)
+            for opt, val in curve_opts:
+                s.setsockopt(opt, val)
             s.connect(cmd_ep)
             return s
 
@@ -241,7 +255,7 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
                                           "tel_flush_p50_us", "tel_flush_p99_us", "cmd_step_p50_us",
                                           "cmd_step_p99_us", "cmd_step_max_us", "overruns", "overruns_after_cmd",
                                           "missed_after_cmd", "cmd_ticks", "percentiles_age_ms")},
-                 "sched_fifo_priority": _prio_from(st)}
+                 "sched_fifo_priority": _prio_from(st), "auth": st.get("auth", {}).get("mechanism")}
         return {"loop": loop, "clients": clients, "setup": setup}
     finally:
         if recorder is not None and recorder.poll() is None:
@@ -417,16 +431,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--raw-out", metavar="FILE", default=None,
                         help="write every request's (send, reply) CLOCK_MONOTONIC ns and the daemon's stall "
                              "episodes as JSON")
+    from mrairc_rt.clients.keys import add_key_arguments  # noqa: PLC0415
+
+    add_key_arguments(parser)  # with --set zmq.auth.enabled=true ...: the same benchmark with CURVE
 
 
 def main(args: argparse.Namespace) -> int:
+    from mrairc_rt.clients.keys import curve_from_args  # noqa: PLC0415
     from mrairc_rt.config import load_config  # noqa: PLC0415
     from mrairc_rt.service.daemon import _parse_set  # noqa: PLC0415
 
     cfg = load_config(args.config, _parse_set(args.set))
+    curve = curve_from_args(args)
+    if cfg.zmq.auth.enabled and curve is None:
+        raise ValueError("zmq.auth.enabled: the bench's clients need --client-key (an operator key) and --server-key")
     log = (lambda m: print(f"bench loop: {m}", file=sys.stderr)) if not args.json else (lambda m: None)
     res = run_loop_bench(args.seconds, args.config, args.set, args.cmd_rate, args.warmup_s, log, args.record, args.raw_out,
-                         args.client_slice_us, args.client_fifo)
+                         args.client_slice_us, args.client_fifo, curve,
+                         (args.client_key, args.server_key) if curve is not None else None)
     if not args.vs_cyclictest:
         out = dict(res["loop"])
         out.update(res["clients"])
