@@ -212,3 +212,35 @@ def test_a_boolean_is_not_a_load():
 
     with pytest.raises(ValueError, match="load_g"):
         check_load_g(True)
+
+
+# ---- zmq.auth ------------------------------------------------------------------------------------------------
+def _auth_error(tmp_path, auth: dict) -> pydantic.ValidationError:
+    with pytest.raises(pydantic.ValidationError) as ei:
+        load_config(_write(tmp_path, "{}\n"), overrides={"zmq": {"auth": auth}})
+    return ei.value
+
+
+def test_auth_is_off_by_default_and_the_lab_config_turns_it_on():
+    a = load_config().zmq.auth
+    assert not a.enabled and not a.allow_insecure_non_loopback and a.lease_s == 30.0
+    lab = load_config("lab-network.yaml").zmq
+    assert lab.auth.enabled and lab.command_endpoint == "tcp://0.0.0.0:5555"
+    assert lab.auth.server_secret_file == "/etc/mrairc/keys/server.key_secret"
+
+
+def test_auth_section_is_validated_and_names_the_field(tmp_path):
+    import zmq  # noqa: PLC0415
+
+    e = _auth_error(tmp_path, {"enabld": True})
+    assert [x["loc"] for x in e.errors()] == [("zmq", "auth", "enabld")]
+    assert "server_secret_file" in str(_auth_error(tmp_path, {"enabled": True, "operators_dir": "k/ops"}))
+    assert "at least one client key" in str(_auth_error(tmp_path, {"enabled": True, "server_secret_file": "s"}))
+    e = _auth_error(tmp_path, {"operators": ["tooshort"]})
+    assert ("zmq", "auth", "operators") in [x["loc"] for x in e.errors()] and "40-character" in str(e)
+    k = zmq.curve_keypair()[0].decode()
+    assert "observer and operator" in str(_auth_error(tmp_path, {"operators": [k], "observers": [k]}))
+    assert "lease_s" in str(_auth_error(tmp_path, {"lease_s": 0}))
+    ok = load_config(_write(tmp_path, "{}\n"), overrides={"zmq": {"auth": {
+        "enabled": True, "server_secret_file": "s.key_secret", "operators": [k]}}}).zmq.auth
+    assert ok.operators == (k,) and ok.enabled

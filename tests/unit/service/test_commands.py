@@ -163,3 +163,97 @@ def test_config_returns_the_validated_configuration(make_loop):
     from mrairc_rt.config import Config
 
     assert Config.model_validate(r["config"]) == loop.cfg  # round trip: what a recording stores is loadable
+
+
+# ---- roles and the control lease (authentication on) ------------------------------------------------------------
+from mrairc_rt.service.auth import OBSERVER, OPERATOR, Peer  # noqa: E402
+from mrairc_rt.service.lease import Lease  # noqa: E402
+
+ALICE = Peer(OPERATOR, "operator:AAAAAAAA", "alice", "A" * 40)
+BOB = Peer(OPERATOR, "operator:BBBBBBBB", "bob", "B" * 40)
+OLGA = Peer(OBSERVER, "observer:OOOOOOOO", "olga", "O" * 40)
+
+
+def _as(loop, peer, cmd, **params) -> dict:
+    r = loop.commands.handle([proto.encode_request(cmd, **params)], peer)
+    if not isinstance(r, (dict, bytes)):
+        r = run_steps(r)
+    return proto.decode_message(r if isinstance(r, bytes) else proto.encode_reply(r))
+
+
+@pytest.fixture
+def auth_loop(make_loop):
+    loop = make_loop()
+    now = [0.0]
+    loop.commands.lease = Lease(30.0, clock=lambda: now[0], wall=lambda: 1_700_000_000.0 + now[0])
+    return loop, now
+
+
+def test_observer_may_read_but_not_command(auth_loop):
+    loop, _ = auth_loop
+    st = _as(loop, OLGA, "status")
+    assert st["ok"] and st["peer"] == {"role": "observer", "user_id": "observer:OOOOOOOO", "name": "olga"}
+    assert _as(loop, OLGA, "config")["ok"]
+    load0 = st["load_g"]
+    for cmd, params in (("set_load", {"load_g": 500}), ("start_scan", {}), ("stop", {}), ("shutdown", {}),
+                        ("reset_stats", {}), ("lease", {}), ("release", {})):
+        r = _as(loop, OLGA, cmd, **params)
+        assert not r["ok"] and r["error"].startswith(f"{cmd}: not allowed for an observer key"), r
+        assert "needs an operator key" in r["error"]
+    assert not loop.commands.shutdown_requested and _as(loop, OLGA, "status")["load_g"] == load0
+    assert _as(loop, OLGA, "status")["control"]["holder"] is None  # an observer never takes the lease
+    assert not _as(loop, OLGA, "nope")["ok"]  # unknown commands are still "unknown", whoever asks
+
+
+def test_operator_commands_take_the_lease_and_a_second_operator_is_refused(auth_loop):
+    loop, now = auth_loop
+    assert _as(loop, ALICE, "status")["control"]["holder"] is None  # status does not take it
+    assert _as(loop, ALICE, "set_load", load_g=500)["ok"]
+    ctl = _as(loop, BOB, "status")["control"]
+    assert ctl["holder"] == "operator:AAAAAAAA" and ctl["name"] == "alice" and ctl["expires_in_s"] == 30.0
+    now[0] = 10.0
+    r = _as(loop, BOB, "set_load", load_g=0)
+    assert not r["ok"] and r["error"] == ("set_load: control held by operator alice (operator:AAAAAAAA) until "
+                                          "2023-11-14T22:13:50Z (in 20.0 s) or until it sends release")
+    assert _as(loop, BOB, "status")["load_g"] == 500.0  # refused: nothing changed
+    assert not _as(loop, BOB, "lease")["ok"] and not _as(loop, BOB, "release")["ok"]
+    assert _as(loop, BOB, "config")["ok"]  # reading needs no lease
+    rel = _as(loop, ALICE, "release")
+    assert rel["ok"] and rel["released"] and rel["control"]["holder"] is None
+    assert _as(loop, BOB, "set_load", load_g=0)["ok"]
+    assert _as(loop, ALICE, "status")["control"]["holder"] == "operator:BBBBBBBB"
+
+
+def test_lease_expires_and_a_scan_holds_it_to_its_end(auth_loop):
+    loop, now = auth_loop
+    r = _as(loop, ALICE, "start_scan", freq_hz=10.0, periods=5.0)
+    assert r["ok"]
+    ctl = _as(loop, ALICE, "status")["control"]
+    assert ctl["expires_in_s"] == pytest.approx(30.0 + r["duration_s"], abs=1e-3)  # rounded to 1 ms
+    now[0] = 29.0 + r["duration_s"]
+    assert not _as(loop, BOB, "stop")["ok"]
+    now[0] = 30.0 + r["duration_s"]
+    assert _as(loop, BOB, "stop")["ok"]  # expired: bob takes it with his command
+    st = _as(loop, BOB, "status")["control"]
+    assert st["holder"] == "operator:BBBBBBBB" and st["expired"] == 1 and st["refused"] == 1
+
+
+def test_explicit_lease_and_a_failed_command_leave_the_lease_alone(auth_loop):
+    loop, now = auth_loop
+    assert not _as(loop, ALICE, "set_load", load_g=5000)["ok"]  # refused by validation: no lease taken
+    assert _as(loop, ALICE, "status")["control"]["holder"] is None
+    r = _as(loop, ALICE, "lease")
+    assert r["ok"] and r["control"]["holder"] == "operator:AAAAAAAA" and r["control"]["expires_in_s"] == 30.0
+    now[0] = 20.0
+    assert _as(loop, ALICE, "lease")["control"]["expires_in_s"] == 30.0  # renewed
+    assert not _as(loop, BOB, "lease")["ok"]
+
+
+def test_without_authentication_there_are_no_roles_and_no_lease(make_loop):
+    loop = make_loop()
+    assert loop.call("set_load", load_g=100)["ok"]
+    st = loop.call("status")
+    assert st["control"] is None and st["peer"] is None
+    r = loop.call("lease")
+    assert r["ok"] and r["control"] is None and "authentication is off" in r["note"]
+    assert loop.call("release")["ok"]
