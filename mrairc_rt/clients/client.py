@@ -123,9 +123,10 @@ class _Handshakes:
                 "this client uses CURVE (--client-key/--server-key), the daemon does not" if self.curve is not None
                 else "the daemon requires CURVE (zmq.auth.enabled): give --client-key and --server-key"))
         if self.curve is not None:
-            return (f"the CURVE handshake failed (event {ev}, value {value}): is --server-key the public key of the "
-                    f"daemon at this endpoint?")
-        return f"the handshake failed (event {ev}, value {value})"
+            return (f"the CURVE handshake failed (ZeroMQ event {ev}, value {value}): is --server-key the public key "
+                    f"of the daemon at this endpoint, and does that daemon use CURVE?")
+        return (f"the handshake failed (ZeroMQ event {ev}, value {value}): the daemon probably requires CURVE "
+                f"(zmq.auth.enabled): give --client-key and --server-key")
 
     def close(self) -> None:
         try:

@@ -35,14 +35,15 @@ class DaemonProc:
     stderr_path: Path
     ready: dict = field(default_factory=dict)
     clients: list = field(default_factory=list)
+    curve: object = None  # an operator's CurveKeys, for shutting a daemon with authentication down
 
-    def client(self, timeout: float = 3.0) -> Client:
-        c = Client(self.command_endpoint, timeout)
+    def client(self, timeout: float = 3.0, curve=None) -> Client:
+        c = Client(self.command_endpoint, timeout, curve=curve)
         self.clients.append(c)
         return c
 
-    def subscriber(self) -> TelemetrySubscriber:
-        s = TelemetrySubscriber(self.telemetry_endpoint)
+    def subscriber(self, curve=None) -> TelemetrySubscriber:
+        s = TelemetrySubscriber(self.telemetry_endpoint, curve=curve)
         self.clients.append(s)
         return s
 
@@ -75,7 +76,7 @@ class DaemonProc:
         p = self.proc
         if p.poll() is None:
             try:
-                with Client(self.command_endpoint, 2.0) as c:
+                with Client(self.command_endpoint, 2.0, curve=self.curve) as c:
                     c.shutdown()
                 p.wait(10)
             except Exception:  # noqa: BLE001
@@ -90,8 +91,8 @@ class DaemonProc:
 
 
 def start_daemon(tmp_path: Path, *settings: str, config: Path = DEFAULT_CONFIG,
-                 ready_timeout: float = 60.0) -> DaemonProc:
-    """``settings`` are ``--set KEY=VALUE`` overrides."""
+                 ready_timeout: float = 60.0, curve=None) -> DaemonProc:
+    """``settings`` are ``--set KEY=VALUE`` overrides; ``curve``: an operator's CurveKeys (to stop it)."""
     cmd_ep = f"tcp://127.0.0.1:{free_port()}"
     tel_ep = f"tcp://127.0.0.1:{free_port()}"
     err = tmp_path / f"daemon-{time.monotonic_ns()}.stderr"
@@ -103,7 +104,7 @@ def start_daemon(tmp_path: Path, *settings: str, config: Path = DEFAULT_CONFIG,
     with open(err, "wb") as ferr:
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=ferr, text=True,
                                 cwd=str(ROOT), env=env)
-    d = DaemonProc(proc, cmd_ep, tel_ep, err)
+    d = DaemonProc(proc, cmd_ep, tel_ep, err, curve=curve)
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)
     t_end = time.monotonic() + ready_timeout
@@ -153,3 +154,55 @@ def make_daemon(tmp_path):
     yield make
     for d in started:
         d.stop()
+
+
+# ---- CURVE authentication ----------------------------------------------------------------------------------------
+@dataclass
+class Keys:
+    """Key pairs made by `mrairc-rt keys`'s code in ``dir``: the daemon's, two operators, an observer, and a stranger
+    whose public key is in no allow-list; each ``CurveKeys`` as a client would load it."""
+
+    dir: Path
+    alice: object
+    bob: object
+    olga: object
+    mallory: object
+
+    def file(self, name: str, secret: bool = True) -> str:
+        for sub in ("", "operators", "observers", "strangers"):
+            p = self.dir / sub / (name + (".key_secret" if secret else ".key"))
+            if p.exists():
+                return str(p)
+        raise FileNotFoundError(name)
+
+    def daemon_settings(self, lease_s: float = 30.0) -> tuple[str, ...]:
+        return ("zmq.auth.enabled=true", f"zmq.auth.server_secret_file={self.dir / 'server.key_secret'}",
+                f"zmq.auth.operators_dir={self.dir / 'operators'}", f"zmq.auth.observers_dir={self.dir / 'observers'}",
+                f"zmq.auth.lease_s={lease_s}")
+
+
+def make_keys(d: Path) -> Keys:
+    from mrairc_rt.clients.keys import load_curve  # noqa: PLC0415
+    from mrairc_rt.protocol.keys import write_key_pair  # noqa: PLC0415
+
+    write_key_pair(d, "server")
+    for sub, name in (("operators", "alice"), ("operators", "bob"), ("observers", "olga"), ("strangers", "mallory")):
+        write_key_pair(d / sub, name)
+    server = d / "server.key"  # the daemon reads only the NAME.key files of its role directories
+    return Keys(d, *(load_curve(next(d.glob(f"*/{n}.key_secret")), server) for n in ("alice", "bob", "olga",
+                                                                                     "mallory")))
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory) -> Keys:
+    return make_keys(tmp_path_factory.mktemp("keys"))
+
+
+@pytest.fixture(scope="module")
+def curve_daemon(tmp_path_factory, keys):
+    """A daemon with CURVE on both sockets: alice and bob operators, olga observer, mallory unknown. SCHED_OTHER
+    on CPU 0, like make_daemon's, so it does not fight the shared daemon."""
+    d = start_daemon(tmp_path_factory.mktemp("curve-daemon"), "loop.sched_fifo_priority=0", "loop.cpu=0",
+                     *keys.daemon_settings(), curve=keys.alice)
+    yield d
+    d.stop()
