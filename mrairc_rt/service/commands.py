@@ -99,8 +99,8 @@ class CommandService:
                                 f"{MAX_TRAJECTORY_S:g} s; use a faster ramp_um_s or a shorter scan")
 
     # ---- status -----------------------------------------------------------------------------------------------------
-    def _status_fields(self, timing: dict) -> dict:
-        """The changing part of the status map."""
+    def _status_fields(self, timing: dict, peer: Peer | None = None) -> dict:
+        """The changing part of the status map (``peer``: who asked)."""
         cy = self.cycle
         c = cy.ctrl
         pl = cy.player
@@ -114,8 +114,7 @@ class CommandService:
                                                                      "load_g")},
             hal=cy.hal.info(), timing=timing, faults=cy.log.as_status(),
             control=None if self.lease is None else self.lease.status(),
-            peer=None if self.peer is None else {"role": self.peer.role, "user_id": self.peer.user_id,
-                                                 "name": self.peer.name})
+            peer=None if peer is None else {"role": peer.role, "user_id": peer.user_id, "name": peer.name})
         d.update(self.live())
         d.update(self._gains())
         return d
@@ -124,26 +123,26 @@ class CommandService:
         """Answered at once (timing percentiles from the spare-time cache); ``fresh`` recomputes the percentiles
         first and ``histograms`` adds the raw bins, both over a few ticks."""
         if not (p.get("fresh") or p.get("histograms")):
-            return self._status_quick(bool(p.get("stall_log")))
-        return self._status_full(p)
+            return self._status_quick(bool(p.get("stall_log")), self.peer)
+        return self._status_full(p, self.peer)
 
-    def _status_quick(self, stall_log: bool):
+    def _status_quick(self, stall_log: bool, peer: Peer | None = None):
         """Steps (each ~10-40 us, budget-checked): a stale cache entry recomputed, one per step; the map from the
         live fields and the cached percentiles; its encoding (the fixed part pre-packed)."""
         t = self.timing
         for name, h in t.stale(t.clock()):
             t.refresh(name, h)
             yield
-        d = self._status_fields(t.timing_now())
+        d = self._status_fields(t.timing_now(), peer)
         if stall_log:
             d["stall_log"] = t.stall_log()
         yield
         return proto.join_map_items(*self._static_packed, d)
 
-    def _status_full(self, p: dict):
+    def _status_full(self, p: dict, peer: Peer | None = None):
         timing = yield from self.timing.timing_gen()
         d = dict(self.static)
-        d.update(self._status_fields(timing))
+        d.update(self._status_fields(timing, peer))
         if p.get("stall_log"):
             d["stall_log"] = self.timing.stall_log()
         if p.get("histograms"):
