@@ -17,7 +17,9 @@ from hal.base import CAP_TRUE_LOAD
 from mrairc_rt import protocol as proto
 from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S, plan_move, plan_scan
 from mrairc_rt.protocol import ProtocolError
+from mrairc_rt.service.auth import Peer
 from mrairc_rt.service.cycle import Cycle
+from mrairc_rt.service.lease import Lease
 from mrairc_rt.service.timing import TimingStats
 
 
@@ -33,8 +35,11 @@ class Deferred:
 
 class CommandService:
     def __init__(self, cycle: Cycle, timing: TimingStats, bounds: proto.Bounds, *, max_request_bytes: int,
-                 static: dict | None = None, live=None, cfg=None) -> None:
+                 static: dict | None = None, live=None, cfg=None, lease: Lease | None = None) -> None:
         self.cycle = cycle
+        #: the control lease when authentication is on (None: every client may command, there are no roles)
+        self.lease = lease
+        self.peer: Peer | None = None  # who sent the request being handled (None: authentication off)
         self.cfg = cfg  # the daemon's validated configuration (``config``)
         self.timing = timing
         self.bounds = bounds
@@ -54,20 +59,34 @@ class CommandService:
         self._static_packed = proto.pack_map_items(self.static)
 
     # ---- dispatch --------------------------------------------------------------------------------------------
-    def handle(self, body: list):
-        """One request (its body frames) -> reply dict, encoded bytes, or a generator returning either."""
+    def handle(self, body: list, peer: Peer | None = None):
+        """One request (its body frames) -> reply dict, encoded bytes, or a generator returning either.
+        ``peer``: who sent it (the command socket maps the connection's ZAP User-Id to it); None when
+        authentication is off. With a peer, an observer may send only ``proto.OBSERVER_COMMANDS``, and an
+        operator's mutating command needs the control lease (taken or renewed when it succeeds)."""
         self.handled += 1
+        self.peer = peer
         cmd = None
         try:
             if len(body) != 1:
                 raise ProtocolError(f"a request must be exactly one frame (got {len(body)})")
             cmd, params = proto.decode_request(body[0], self.max_req)
+            if peer is None and self.lease is not None:
+                raise ProtocolError(f"{cmd}: unauthenticated connection")  # cannot happen: ZAP refused it
+            if peer is not None and cmd in proto.SPEC:
+                proto.check_role(cmd, peer.role)
             p = proto.validate(cmd, params, self.bounds)
             cy = self.cycle
             active = cy.log.active
             proto.check_state(cmd, cy.state_name, cy.player.scan is not None, active["reason"] if active else None,
                               self.ident is not None and self.ident.active)
-            return self._handlers[cmd](p)
+            lease = self.lease if peer is not None and cmd not in proto.LEASE_FREE else None
+            if lease is not None:
+                lease.check(peer, cmd)
+            reply = self._handlers[cmd](p)
+            if lease is not None:  # succeeded: the lease is the holder's for lease_s more (+ its trajectory)
+                lease.take(peer, extra_s=reply.get("duration_s", 0.0) if isinstance(reply, dict) else 0.0)
+            return reply
         except ProtocolError as e:
             self.errors += 1
             return proto.error_reply(str(e), cmd)
@@ -93,8 +112,8 @@ class CommandService:
                                 f"{MAX_TRAJECTORY_S:g} s; use a faster ramp_um_s or a shorter scan")
 
     # ---- status -----------------------------------------------------------------------------------------------------
-    def _status_fields(self, timing: dict) -> dict:
-        """The changing part of the status map."""
+    def _status_fields(self, timing: dict, peer: Peer | None = None) -> dict:
+        """The changing part of the status map (``peer``: who asked)."""
         cy = self.cycle
         c = cy.ctrl
         pl = cy.player
@@ -109,7 +128,9 @@ class CommandService:
             hal=cy.hal.info(), timing=timing, faults=cy.log.as_status(),
             saturation=None if self.saturation is None else self.saturation.as_status(),
             identify=None if self.ident is None else self.ident.as_status(),
-            last_identify=None if self.ident is None else self.ident.last)
+            last_identify=None if self.ident is None else self.ident.last,
+            control=None if self.lease is None else self.lease.status(),
+            peer=None if peer is None else {"role": peer.role, "user_id": peer.user_id, "name": peer.name})
         d.update(self.live())
         d.update(self._gains())
         return d
@@ -118,26 +139,26 @@ class CommandService:
         """Answered at once (timing percentiles from the spare-time cache); ``fresh`` recomputes the percentiles
         first and ``histograms`` adds the raw bins, both over a few ticks."""
         if not (p.get("fresh") or p.get("histograms")):
-            return self._status_quick(bool(p.get("stall_log")))
-        return self._status_full(p)
+            return self._status_quick(bool(p.get("stall_log")), self.peer)
+        return self._status_full(p, self.peer)
 
-    def _status_quick(self, stall_log: bool):
+    def _status_quick(self, stall_log: bool, peer: Peer | None = None):
         """Steps (each ~10-40 us, budget-checked): a stale cache entry recomputed, one per step; the map from the
         live fields and the cached percentiles; its encoding (the fixed part pre-packed)."""
         t = self.timing
         for name, h in t.stale(t.clock()):
             t.refresh(name, h)
             yield
-        d = self._status_fields(t.timing_now())
+        d = self._status_fields(t.timing_now(), peer)
         if stall_log:
             d["stall_log"] = t.stall_log()
         yield
         return proto.join_map_items(*self._static_packed, d)
 
-    def _status_full(self, p: dict):
+    def _status_full(self, p: dict, peer: Peer | None = None):
         timing = yield from self.timing.timing_gen()
         d = dict(self.static)
-        d.update(self._status_fields(timing))
+        d.update(self._status_fields(timing, peer))
         if p.get("stall_log"):
             d["stall_log"] = self.timing.stall_log()
         if p.get("histograms"):
@@ -272,14 +293,33 @@ class CommandService:
             raise ProtocolError("config: this service was built without its configuration")
         return proto.ok_reply("config", config=self.cfg.model_dump(mode="json"))
 
+    def _cmd_lease(self, p: dict) -> dict:
+        """Take the control lease, or renew it (operators; refused while another operator holds it)."""
+        if self.lease is None:
+            return proto.ok_reply("lease", control=None, note="authentication is off: no lease is needed")
+        self.lease.check(self.peer, "lease")
+        self.lease.take(self.peer)
+        return proto.ok_reply("lease", control=self.lease.status())
+
+    def _cmd_release(self, p: dict) -> dict:
+        """Give the control lease back (refused when another operator holds it)."""
+        if self.lease is None:
+            return proto.ok_reply("release", released=False, control=None,
+                                  note="authentication is off: no lease is needed")
+        released = self.lease.release(self.peer)
+        return proto.ok_reply("release", released=released, control=self.lease.status())
+
     def _cmd_shutdown(self, p: dict) -> dict:
         self.shutdown_requested = True
         return proto.ok_reply("shutdown", ramp_to_safe_s=self.cycle.ramp_n * self.cycle.ts_s)
 
 
-def static_status(cfg, driver: str, rt_steps: list, endpoints: dict, bounds: proto.Bounds) -> dict:
-    """The parts of status that do not change once the loop runs (packed once)."""
+def static_status(cfg, driver: str, rt_steps: list, endpoints: dict, bounds: proto.Bounds,
+                  warnings: tuple = ()) -> dict:
+    """The parts of status that do not change once the loop runs (packed once); ``warnings``: start-up warnings
+    besides the real-time steps' (e.g. an unauthenticated non-loopback bind)."""
     return dict(version=proto.PROTOCOL_VERSION, pid=os.getpid(), driver=driver, rt=[s.as_dict() for s in rt_steps],
-                warnings=[s.warning for s in rt_steps if s.warning], endpoints=endpoints, rate_hz=cfg.loop.rate_hz,
+                warnings=list(warnings) + [s.warning for s in rt_steps if s.warning], endpoints=endpoints,
+                rate_hz=cfg.loop.rate_hz,
                 safe_u_v=float(cfg.hal.safe_u_v), ramp_um_s=bounds.ramp_um_s,
                 y_fault_um=[float(cfg.loop.y_fault_min_um), float(cfg.loop.y_fault_max_um)])
