@@ -14,13 +14,16 @@ pytestmark = pytest.mark.integration
 
 
 def test_live_identify_over_zeromq_equals_offline(make_daemon):
-    d = make_daemon("hal.sil.load_g=400", "controller.initial=irc", "hal.sil.noise_nm_rms=3", "hal.sil.quantize=true")
+    # the first mode only (the modal fit, the slow part of a fit, is the same code offline and live)
+    d = make_daemon("hal.sil.load_g=400", "controller.initial=irc", "hal.sil.noise_nm_rms=3", "hal.sil.quantize=true",
+                    "ident.fit.max_modes=1")
     c, sub = d.client(timeout=120.0), d.subscriber()
     c.wait_ready()
     sub.wait_connected()
     r = c.request("identify", timeout=120.0)
     live = r["result"]
-    cfg = load_config(overrides={"hal": {"sil": {"load_g": 400.0, "noise_nm_rms": 3.0, "quantize": True}}})
+    cfg = load_config(overrides={"hal": {"sil": {"load_g": 400.0, "noise_nm_rms": 3.0, "quantize": True}},
+                                 "ident": {"fit": {"max_modes": 1}}})
     off = identify_sweeps(cfg, [400.0])[0].as_dict()
     truth = cfg.stage.model_for(400.0)
     tf, tdb = measure_peak(truth)

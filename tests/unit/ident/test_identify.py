@@ -129,7 +129,8 @@ def test_the_daemon_way_prepare_step_finish_gives_the_offline_fit():
     from mrairc_rt.ident.identify import finish, prepare_session
     from mrairc_rt.wiring import build_hal
 
-    cfg = load_config(overrides={**NOISY, "ident": {"excitation": {"duration_s": 3.0}}})
+    # the session path is under test, not the modal fit (the slow part of the fit): first mode only
+    cfg = load_config(overrides={**NOISY, "ident": {"excitation": {"duration_s": 3.0}, "fit": {"max_modes": 1}}})
     (offline,) = identify_sweeps(cfg, [400.0])
     hal = build_hal(cfg, load_g=400.0)
     hal.configure()

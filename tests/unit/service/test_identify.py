@@ -55,7 +55,8 @@ def _run(loop, helper, ident, d: Deferred, max_ticks=200_000):
 
 
 def test_live_identify_equals_the_offline_fit(make_loop):
-    cfg_over = {"hal": {"sil": {"load_g": 400.0}}, "controller": {"initial": "irc"}}
+    cfg_over = {"hal": {"sil": {"load_g": 400.0}}, "controller": {"initial": "irc"},
+                "ident": {"fit": {"max_modes": 1}}}  # the first mode (the modal fit is the same code either way)
     loop = make_loop(**cfg_over)
     helper, ident = _with_ident(loop)
     loop.ticks(2000)
