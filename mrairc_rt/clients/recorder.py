@@ -365,14 +365,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_key_arguments(parser)
 
 
-def main(args: argparse.Namespace) -> int:
-    """Exit status: 0 recorded, 1 nothing at all was received, 2 bad arguments."""
-    import zmq  # noqa: PLC0415
+def _endpoints(args) -> tuple:
+    """(config or None, telemetry endpoint, command endpoint or None) from the flags and --config, checked."""
+    from mrairc_rt.clients.client import check_endpoint  # noqa: PLC0415
 
-    from mrairc_rt.clients.client import _Handshakes, check_endpoint  # noqa: PLC0415
-    from mrairc_rt.clients.keys import curve_from_args  # noqa: PLC0415
-
-    curve = curve_from_args(args)  # a missing or unusable key file: KeyFileError (exit 2), before anything starts
     cfg = None
     if args.config:
         from mrairc_rt.config import load_config  # noqa: PLC0415
@@ -387,16 +383,69 @@ def main(args: argparse.Namespace) -> int:
         cmd_ep = DEFAULT_COMMAND_ENDPOINT
     if cmd_ep is not None:
         check_endpoint(cmd_ep, "--command-endpoint" if args.command_endpoint else "the command endpoint")
+    return cfg, ep, cmd_ep
+
+
+def _warn(msg: str) -> None:
+    print(f"record: warning: {msg}", file=sys.stderr)
+
+
+def _record(s, w: RecordingWriter, hs, args, ep: str, stop: dict) -> tuple[int, str | None, proto.SeqTracker]:
+    """Receive and write until --seconds, a signal, or a refused handshake: (messages, why refused, sequence)."""
+    received = 0
+    refused = None
+    seq = proto.SeqTracker()
+    t0 = time.monotonic()
+    t_end = None if args.seconds is None else t0 + args.seconds
+    t_report = t0 + 5
+    t_last = t0
+    warned = False
+    while not stop["flag"] and (t_end is None or time.monotonic() < t_end):
+        if not s.poll(200):
+            if not warned and time.monotonic() - t_last >= args.warn_after_s:
+                warned = True
+                what = "nothing received" if not received else "nothing more received"
+                why = hs.explain()
+                if why:  # a refused key or a CURVE mismatch: waiting longer will not help
+                    refused = why
+                    break
+                _warn(f"{what} from {ep} for {args.warn_after_s:g} s: is a daemon running and publishing there "
+                      f"(--telemetry-endpoint)? Still waiting.")
+            continue
+        frames = s.recv_multipart()
+        t_last = time.monotonic()
+        if warned:
+            warned = False
+            print(f"record: receiving from {ep} again", file=sys.stderr)
+        received += 1
+        topic = frames[0].decode("ascii", "replace")
+        w.write(topic, frames[-1])
+        if topic == "tel":
+            d = proto.decode_message(frames[-1])
+            lost = seq.block(d)
+            if lost and not args.quiet:
+                print(f"record: gap of {lost} samples before seq {d['seq0']}", file=sys.stderr)
+        if not args.quiet and time.monotonic() >= t_report:
+            t_report += 5
+            print(f"record: {seq.blocks} blocks, {seq.samples} samples, {seq.gaps} gaps", file=sys.stderr)
+    return received, refused, seq
+
+
+def main(args: argparse.Namespace) -> int:
+    """Exit status: 0 recorded, 1 nothing at all was received, 2 bad arguments."""
+    import zmq  # noqa: PLC0415
+
+    from mrairc_rt.clients.client import _Handshakes  # noqa: PLC0415
+    from mrairc_rt.clients.keys import curve_from_args  # noqa: PLC0415
+
+    curve = curve_from_args(args)  # a missing or unusable key file: KeyFileError (exit 2), before anything starts
+    cfg, ep, cmd_ep = _endpoints(args)
     topics = args.topics if isinstance(args.topics, list) else _topics(args.topics)
-
-    def warn(msg: str) -> None:
-        print(f"record: warning: {msg}", file=sys.stderr)
-
     status, status_error = None, None
     if cmd_ep is not None and not args.no_status:
         status, status_error = _daemon_status(cmd_ep, args.status_timeout, curve)
         if status_error:
-            warn(f"no status from {cmd_ep} ({status_error}); recording without the daemon's state")
+            _warn(f"no status from {cmd_ep} ({status_error}); recording without the daemon's state")
     stop = {"flag": False}
 
     def _stop(signum, frame):
@@ -406,11 +455,7 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     ctx = zmq.Context()
     s = ctx.socket(zmq.SUB)
-    received = 0
-    w = None
-    hs = None
-    refused = None
-    seq = proto.SeqTracker()
+    w = hs = None
     try:
         s.setsockopt(zmq.LINGER, 0)
         s.setsockopt(zmq.RCVHWM, 200000)
@@ -426,39 +471,7 @@ def main(args: argparse.Namespace) -> int:
             telemetry_endpoint=ep, topics=topics, command_endpoint=cmd_ep, status=status, status_error=status_error,
             config_file=args.config, config=cfg.model_dump(mode="json") if cfg is not None else None, args=arg_map),
             use_bin_type=True))
-        t0 = time.monotonic()
-        t_end = None if args.seconds is None else t0 + args.seconds
-        t_report = t0 + 5
-        t_last = t0
-        warned = False
-        while not stop["flag"] and (t_end is None or time.monotonic() < t_end):
-            if not s.poll(200):
-                if not warned and time.monotonic() - t_last >= args.warn_after_s:
-                    warned = True
-                    what = "nothing received" if not received else "nothing more received"
-                    why = hs.explain()
-                    if why:  # a refused key or a CURVE mismatch: waiting longer will not help
-                        refused = why
-                        break
-                    warn(f"{what} from {ep} for {args.warn_after_s:g} s: is a daemon running and publishing there "
-                         f"(--telemetry-endpoint)? Still waiting.")
-                continue
-            frames = s.recv_multipart()
-            t_last = time.monotonic()
-            if warned:
-                warned = False
-                print(f"record: receiving from {ep} again", file=sys.stderr)
-            received += 1
-            topic = frames[0].decode("ascii", "replace")
-            w.write(topic, frames[-1])
-            if topic == "tel":
-                d = proto.decode_message(frames[-1])
-                lost = seq.block(d)
-                if lost and not args.quiet:
-                    print(f"record: gap of {lost} samples before seq {d['seq0']}", file=sys.stderr)
-            if not args.quiet and time.monotonic() >= t_report:
-                t_report += 5
-                print(f"record: {seq.blocks} blocks, {seq.samples} samples, {seq.gaps} gaps", file=sys.stderr)
+        received, refused, seq = _record(s, w, hs, args, ep, stop)
     finally:
         if w is not None:
             w.close()
@@ -473,7 +486,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"record: error: no telemetry from {ep}: {refused}", file=sys.stderr)
         return 1
     if not received:
-        warn(f"no message received from {ep}: the recording holds only its metadata record")
+        _warn(f"no message received from {ep}: the recording holds only its metadata record")
         return 1
     return 0
 
