@@ -8,7 +8,7 @@ import json
 import math
 
 
-def _json(obj) -> str:
+def _json(obj, indent: int | None = 2) -> str:
     def fix(x):
         if isinstance(x, float) and not math.isfinite(x):
             return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
@@ -17,7 +17,7 @@ def _json(obj) -> str:
         if isinstance(x, (list, tuple)):
             return [fix(v) for v in x]
         return x
-    return json.dumps(fix(obj), indent=2)
+    return json.dumps(fix(obj), indent=indent)
 
 
 class DefaultsHelpFormatter(argparse.HelpFormatter):

@@ -1,0 +1,108 @@
+"""The one place the operator's tools build their clients: endpoints from flags or a config, the CURVE key flags
+passed through as ``curve=`` only to client classes that take it (refused otherwise), nothing connected early."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from mrairc_rt.clients import connection as cx
+from mrairc_rt.clients.client import DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, EndpointError
+
+
+def parse(*argv):
+    p = argparse.ArgumentParser()
+    cx.add_connection_arguments(p)
+    return p.parse_args(list(argv))
+
+
+def test_defaults_are_the_protocols_endpoints():
+    c = cx.connection_from_args(parse())
+    assert (c.command_endpoint, c.telemetry_endpoint, c.timeout, c.curve) == (
+        DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, 2.0, None)
+
+
+def test_endpoints_come_from_a_config_unless_given(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("zmq:\n  command_endpoint: tcp://127.0.0.1:6001\n  telemetry_endpoint: tcp://127.0.0.1:6002\n")
+    c = cx.connection_from_args(parse("--config", str(cfg)))
+    assert (c.command_endpoint, c.telemetry_endpoint) == ("tcp://127.0.0.1:6001", "tcp://127.0.0.1:6002")
+    c = cx.connection_from_args(parse("--config", str(cfg), "--command-endpoint", "tcp://127.0.0.1:7001"))
+    assert (c.command_endpoint, c.telemetry_endpoint) == ("tcp://127.0.0.1:7001", "tcp://127.0.0.1:6002")
+
+
+def test_a_configs_wildcard_bind_address_is_a_usage_error_naming_the_config(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("zmq:\n  command_endpoint: tcp://127.0.0.1:*\n")
+    with pytest.raises(EndpointError, match="command endpoint of --config"):
+        cx.connection_from_args(parse("--config", str(cfg)))
+
+
+def test_malformed_endpoint_flag_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as e:
+        parse("--telemetry-endpoint", "localhost:5556")
+    assert e.value.code == 2 and "tcp://localhost:5556" in capsys.readouterr().err
+
+
+def _keys(tmp_path):
+    ck, sk = tmp_path / "client.key_secret", tmp_path / "server.key"
+    ck.write_text("secret")
+    sk.write_text("public")
+    return ck, sk
+
+
+def test_key_flags_go_together(tmp_path):
+    ck, _ = _keys(tmp_path)
+    with pytest.raises(cx.UsageError, match="go together"):
+        cx.connection_from_args(parse("--client-key", str(ck)))
+
+
+def test_keys_are_refused_while_the_clients_have_no_curve_keyword(tmp_path, monkeypatch):
+    class NoCurve:
+        def __init__(self, endpoint, timeout=2.0): ...
+    monkeypatch.setattr(cx, "Client", NoCurve)
+    ck, sk = _keys(tmp_path)
+    with pytest.raises(cx.UsageError, match="no CURVE support"):
+        cx.connection_from_args(parse("--client-key", str(ck), "--server-key", str(sk)))
+
+
+def test_keys_are_passed_as_curve_to_both_classes_when_they_take_it(tmp_path, monkeypatch):
+    made = []
+
+    class Curvy:
+        def __init__(self, endpoint, arg=None, curve=None, **kw):
+            made.append((type(self).__name__, endpoint, arg, curve))
+
+    class FakeClient(Curvy): ...
+
+    class FakeSub(Curvy): ...
+
+    monkeypatch.setattr(cx, "Client", FakeClient)
+    monkeypatch.setattr(cx, "TelemetrySubscriber", FakeSub)
+    ck, sk = _keys(tmp_path)
+    c = cx.connection_from_args(parse("--client-key", str(ck), "--server-key", str(sk), "--timeout", "0.5"))
+    assert c.curve == cx.CurveFiles(ck, sk) and c.describe()["curve"] is True
+    c.client()
+    c.subscriber()
+    assert made == [("FakeClient", DEFAULT_COMMAND_ENDPOINT, 0.5, cx.CurveFiles(ck, sk)),
+                    ("FakeSub", DEFAULT_TELEMETRY_ENDPOINT, cx.TOPICS, cx.CurveFiles(ck, sk))]
+
+
+def test_without_keys_no_curve_keyword_is_passed(monkeypatch):
+    seen = []
+
+    class Strict:
+        def __init__(self, endpoint, timeout=2.0):  # would raise TypeError on curve=
+            seen.append((endpoint, timeout))
+    monkeypatch.setattr(cx, "Client", Strict)
+    cx.Connection(timeout=1.5).client()
+    assert seen == [(DEFAULT_COMMAND_ENDPOINT, 1.5)]
+
+
+def test_the_real_clients_are_built_without_connecting(monkeypatch):
+    # zmq connects lazily: the Client has no socket until its first request, the subscriber's connect is async
+    c = cx.Connection("tcp://127.0.0.1:1", "tcp://127.0.0.1:2", 0.2)
+    cl = c.client()
+    assert cl.endpoint == "tcp://127.0.0.1:1" and cl.timeout == 0.2 and cl._sock is None
+    cl.close()
