@@ -24,6 +24,8 @@ COMMANDS = (
     ("record", "mrairc_rt.clients.recorder", "record the telemetry stream", "add_arguments", "main"),
     ("export", "mrairc_rt.clients.export", "convert a recording to HDF5 (NeXus-like), NPZ or CSV, streaming",
      "add_arguments", "main"),
+    ("ctl", "mrairc_rt.clients.ctl", "command line for a running daemon: status, scan, setpoint, load, gains, ..., "
+                                    "events", "add_arguments", "main"),
 )
 BENCH = (
     ("sim", "mrairc_rt.study.bench_sim", "controller + emulator cost per tick, and the reproduction's wall time"),
