@@ -26,6 +26,8 @@ COMMANDS = (
      "add_arguments", "main"),
     ("ctl", "mrairc_rt.clients.ctl", "command line for a running daemon: status, scan, setpoint, load, gains, ..., "
                                     "events", "add_arguments", "main"),
+    ("scope", "mrairc_rt.clients.scope", "live scope of a running daemon in the browser (Bokeh server: the scope extra)",
+     "add_arguments", "main"),
 )
 BENCH = (
     ("sim", "mrairc_rt.study.bench_sim", "controller + emulator cost per tick, and the reproduction's wall time"),
