@@ -65,6 +65,13 @@ class ScopeOptions:
                 f"window {self.window_s:g} s ({self.rollover} points per trace); redraw {self.redraw_hz:g} Hz")
 
 
+def _small_legend(legend) -> None:
+    """One translucent line in the corner: the traces stay visible under it (the time axes stay aligned)."""
+    legend.location, legend.orientation = "top_left", "horizontal"
+    legend.label_text_font_size, legend.background_fill_alpha = "10px", 0.6
+    legend.padding, legend.margin, legend.glyph_height = 2, 2, 10
+
+
 def _badge(text: str, color: str) -> str:
     return (f'<span style="background:{color};color:white;padding:1px 6px;border-radius:3px">'
             f'{html.escape(text)}</span>')
@@ -122,13 +129,13 @@ class ScopeSession:
             # min_interval: a flat trace (a hold) is not zoomed into its last digits
             f = figure(title=title, y_axis_label=ylabel, y_range=DataRange1d(min_interval=min_interval), **kw)
             f.xaxis.axis_label = "t (s since the loop started)" if xlabel else None
-            f.yaxis.formatter = PrintfTickFormatter(format="%.4g")
+            f.yaxis.formatter = PrintfTickFormatter(format="%.6g")
             f.title.text_font_size = "11px"
             return f
         pos = fig("position: reference y_d and measurement y", "um", 0.5)
         pos.line("t", "y_d", source=self.trace, color="#999999", line_dash="dashed", legend_label="y_d")
         pos.line("t", "y", source=self.trace, color="#1f77b4", legend_label="y")
-        pos.legend.location, pos.legend.label_text_font_size = "top_left", "10px"
+        _small_legend(pos.legend)
         err = fig("tracking error e2 = y_d - y", "um", 0.01)
         err.line("t", "e2", source=self.trace, color="#d62728")
         drv = fig("drive u", "V", 0.5)
@@ -140,7 +147,7 @@ class ScopeSession:
         load = fig("load: MMST estimate (per block) and the stage's actual load (status)", "g", 10.0, xlabel=True)
         load.step("t", "load_est_g", source=self.load_src, color="#ff7f0e", legend_label="estimate", mode="after")
         load.scatter("t", "load_g", source=self.true_load_src, color="black", size=3, legend_label="actual")
-        load.legend.location, load.legend.label_text_font_size = "top_left", "10px"
+        _small_legend(load.legend)
         timing = figure(title="loop timing per stats interval (about 1 s): missed periods and stalls (> 1 ms)",
                         height=150, sizing_mode="stretch_width", tools="", toolbar_location=None,
                         x_axis_label="daemon uptime (s)", y_axis_label="missed %")
@@ -150,7 +157,8 @@ class ScopeSession:
         timing.line("uptime_s", "miss_pct", source=self.stats_src, color="#d62728", legend_label="missed %")
         timing.scatter("uptime_s", "stalls", source=self.stats_src, color="black", size=4, legend_label="stalls",
                        y_range_name="stalls")
-        timing.legend.location, timing.legend.label_text_font_size = "top_left", "10px"
+        timing.legend.label_text_font_size = "10px"
+        timing.add_layout(timing.legend[0], "right")  # beside the plot, not over the traces
 
         self.header = Div(text=f"<b>mrairc-rt scope</b> &nbsp; command {html.escape(self.conn.command_endpoint)}, "
                                f"telemetry {html.escape(self.conn.telemetry_endpoint)}", name="header")
