@@ -274,7 +274,7 @@ class ScopeSession:
         if self.closed:
             return
         fut = self.executor.submit(fn, self.client)
-        fut.add_done_callback(lambda f: self._schedule(partial(done, f)))
+        fut.add_done_callback(lambda f: None if self.closed else self._schedule(partial(done, f)))
 
     def command(self, label: str, fn) -> None:
         self.reply_div.text = f"{html.escape(label)}: sent ..."
@@ -407,7 +407,7 @@ def serve(conn: Connection, opts: ScopeOptions, *, address: str = "127.0.0.1", p
     def stop(why: str) -> None:
         reason["why"] = why
         loop.stop()
-    signal.signal(signal.SIGTERM, lambda *a: loop.add_callback_from_signal(stop, "SIGTERM"))
+    loop.asyncio_loop.add_signal_handler(signal.SIGTERM, stop, "SIGTERM")
     if seconds is not None:
         loop.call_later(seconds, stop, f"--seconds {seconds:g}")
     if show:

@@ -153,15 +153,18 @@ def start_scope(*args: str, timeout: float = 60.0, python: str = sys.executable)
     """``mrairc-rt scope --port 0 ARGS`` as a subprocess (as ``python -m mrairc_rt.clients.scope``, the same program
     without the other subcommands' imports); returns it and its ready line (``url``)."""
     argv = [python, "-m", "mrairc_rt.clients.scope", "--port", "0", *args]
-    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+    err = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: nothing it logs can fill a buffer and block it
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, text=True,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    p.stderr = err  # read back by the errors below
     sel = selectors.DefaultSelector()
     sel.register(p.stdout, selectors.EVENT_READ)
     t_end = time.monotonic() + timeout
     try:
         while time.monotonic() < t_end:
             if p.poll() is not None:
-                raise RuntimeError(f"the scope exited with {p.returncode}: {p.stderr.read()}")
+                err.seek(0)
+                raise RuntimeError(f"the scope exited with {p.returncode}: {err.read()}")
             if sel.select(0.2):
                 line = p.stdout.readline()
                 if line.startswith("{") and json.loads(line).get("event") == "ready":
@@ -253,8 +256,9 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             url = a.url
             if url is None:
+                keys = ["--client-key", str(a.client_key), "--server-key", str(a.server_key)] if a.client_key else []
                 proc, ready = start_scope("--command-endpoint", conn.command_endpoint, "--telemetry-endpoint",
-                                          conn.telemetry_endpoint, "--redraw-hz", a.redraw_hz)
+                                          conn.telemetry_endpoint, "--redraw-hz", a.redraw_hz, *keys)
                 url = ready["url"]
                 out["scope_ready"] = ready
             width, height = (int(v) for v in a.window_size.lower().split("x"))

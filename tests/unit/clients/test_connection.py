@@ -100,7 +100,7 @@ def test_without_keys_no_curve_keyword_is_passed(monkeypatch):
     assert seen == [(DEFAULT_COMMAND_ENDPOINT, 1.5)]
 
 
-def test_the_real_clients_are_built_without_connecting(monkeypatch):
+def test_the_real_clients_are_built_without_connecting():
     # zmq connects lazily: the Client has no socket until its first request, the subscriber's connect is async
     c = cx.Connection("tcp://127.0.0.1:1", "tcp://127.0.0.1:2", 0.2)
     cl = c.client()
