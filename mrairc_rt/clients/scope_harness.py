@@ -284,6 +284,9 @@ def main(argv: list[str] | None = None) -> int:
                     out["screenshot"] = a.screenshot
                     if a.screenshot_scan_periods:
                         page.click("mr-stop")
+    except (DaemonError, TimeoutError, LookupError) as e:  # the daemon went away, the page did not do its part
+        print(f"scope_headless: {type(e).__name__}: {e}", file=sys.stderr)
+        return 4 if isinstance(e, DaemonError) else 1
     finally:
         if proc is not None:
             out["scope_exit"] = stop_scope(proc)

@@ -28,7 +28,10 @@ def browser_ok():
         pytest.skip(why)
 
 
-def test_page_loads_traces_move_and_a_scan_from_the_page_shows_its_result(daemon, browser_ok, tmp_path, capsys):
+def test_page_loads_traces_move_and_a_scan_from_the_page_shows_its_result(make_daemon, browser_ok, tmp_path, capsys):
+    # a daemon at SCHED_OTHER (make_daemon): on 2 cores a SCHED_FIFO loop would leave the browser and the scope
+    # server little more than one core between them
+    daemon = make_daemon()
     t0 = time.monotonic()
     phases = {}
 
@@ -40,7 +43,7 @@ def test_page_loads_traces_move_and_a_scan_from_the_page_shows_its_result(daemon
                                 daemon.telemetry_endpoint, "--seconds", "300")  # --seconds: a bound, never reached
     mark("scope serving")
     try:
-        with h.ScopePage(ready["url"]) as page:
+        with h.ScopePage(ready["url"], 1280, 1000) as page:
             mark("browser started")
             page.open(timeout=60)
             mark("page loaded")
@@ -78,7 +81,9 @@ def test_page_loads_traces_move_and_a_scan_from_the_page_shows_its_result(daemon
             print(f"\n[scope page] {r['trace_updates']} trace updates in {r['seconds']:.1f} s = "
                   f"{r['trace_updates_per_s']:.2f}/s (redraw {ready['redraw_hz']:g} Hz asked), "
                   f"{r['doc_events_per_s']:.1f} document events/s, {r['points_per_s']:.0f} points/s per trace; "
-                  f"load average {os.getloadavg()[0]:.1f}; seconds since start: {phases}")
+                  f"load average {os.getloadavg()[0]:.1f}")
     finally:
         exit_lines = h.stop_scope(proc)
+        with capsys.disabled():
+            print(f"\n[scope browser test] seconds since start: {phases}; load average {os.getloadavg()[0]:.1f}")
     assert exit_lines and exit_lines[-1]["event"] == "exit" and exit_lines[-1]["sessions"] >= 1
