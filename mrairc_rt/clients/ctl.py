@@ -15,14 +15,15 @@
 (``events --json``: one JSON object per line). The connection flags (--command-endpoint, --telemetry-endpoint,
 --config, --timeout, --client-key/--server-key, --json) go before or after the subcommand. Every wait is bounded:
 --timeout for each reply; ``scan`` waits at most --timeout + twice the scan's duration + 10 s for its event;
-``events`` first asks ``status`` (an unreachable daemon is exit 4, not a silent tail).
+``events`` first asks ``status`` (an unreachable daemon is exit 4, not a silent tail) and ends with exit 4 when the
+daemon falls silent (no stats for --idle-s).
 
 Exit status:
   0    done (the daemon accepted the command; events: --count reached, --seconds elapsed, Ctrl-C or the daemon's exit)
   1    accepted but not achieved: the scan was aborted, or fewer events than --count arrived within --seconds
   2    usage: bad arguments, a malformed endpoint, key files missing, no such config key
   3    refused by the daemon (ok: false; its message on stderr, the reply on stdout with --json)
-  4    unreachable or timed out: no reply within --timeout, or no telemetry where the events are published
+  4    unreachable or timed out: no reply within --timeout, no telemetry where the events are published, silence
   130  interrupted (Ctrl-C) while waiting for a reply or a scan
 """
 
@@ -149,9 +150,9 @@ def _event_subscriber(conn: Connection, timeout: float):
     arrives (the slow-joiner check: an event published after that is not lost), then drops ``tel``."""
     import zmq  # noqa: PLC0415
 
-    from mrairc_rt.protocol import TOPIC_EVT, TOPIC_TEL  # noqa: PLC0415
+    from mrairc_rt.protocol import TOPIC_EVT, TOPIC_STATS, TOPIC_TEL  # noqa: PLC0415
 
-    sub = conn.subscriber((TOPIC_TEL, TOPIC_EVT))
+    sub = conn.subscriber((TOPIC_TEL, TOPIC_EVT, TOPIC_STATS))  # stats (about 1/s): the daemon is still there
     try:
         sub.wait_connected(timeout=timeout)
         sub.sock.setsockopt(zmq.UNSUBSCRIBE, TOPIC_TEL)
@@ -209,10 +210,16 @@ def cmd_events(a, conn: Connection, o: Out) -> int:
             o.note(f"# events from {conn.telemetry_endpoint}"
                    + (f", {a.count} at most" if a.count else "") + (f", for {a.seconds:g} s" if a.seconds else "")
                    + " (Ctrl-C to stop)")
+        last_heard = time.monotonic()
         try:
             while (a.count is None or n < a.count) and (t_end is None or time.monotonic() < t_end):
                 wait = 0.5 if t_end is None else min(0.5, max(0.0, t_end - time.monotonic()))
                 got = sub.recv(wait)
+                if got:
+                    last_heard = time.monotonic()
+                elif time.monotonic() - last_heard > a.idle_s:
+                    raise DaemonTimeout(f"nothing from {conn.telemetry_endpoint} for {a.idle_s:g} s (not even its "
+                                        "stats, sent about once a second): the daemon has gone", "events")
                 if not got or got[0] != "evt":
                     continue
                 ev, now = got[1], time.time()
@@ -266,6 +273,8 @@ def _gains_args(p):
 def _events_args(p):
     p.add_argument("--count", type=_integer("--count"), help="stop after N events")
     p.add_argument("--seconds", type=_positive("--seconds"), help="stop after S seconds")
+    p.add_argument("--idle-s", type=_positive("--idle-s"), default=10.0, metavar="S",
+                   help="end with exit 4 when nothing at all (not even stats) arrives for S seconds")
 
 
 #: what argparse takes for a negative number rather than an option (its own pattern knows no exponent before 3.13)

@@ -354,3 +354,10 @@ def test_events_on_an_unreachable_daemon_is_exit_4_without_subscribing():
     conn = FakeConn({"status": DaemonTimeout("no reply from tcp://127.0.0.1:1 within 1 s", "status")})
     rc, _, err = go(conn, "events")
     assert rc == 4 and conn.subs == []
+
+
+def test_events_end_with_4_when_the_daemon_falls_silent(monkeypatch):
+    t = iter(range(0, 10_000))
+    monkeypatch.setattr(ctl.time, "monotonic", lambda: float(next(t)))
+    rc, out, err = go(FakeConn(messages=[finished(1)]), "events", "--idle-s", "5")
+    assert rc == 4 and "for 5 s" in err and len(out.splitlines()) == 1
