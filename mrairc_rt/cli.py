@@ -32,6 +32,10 @@ COMMANDS = (
      "add_arguments", "main"),
     ("probe", "mrairc_rt.clients.probe", "one status request with a short timeout: exit 0 when the loop runs "
                                          "(a health check)", "add_arguments", "main"),
+    ("ctl", "mrairc_rt.clients.ctl", "command line for a running daemon: status, scan, setpoint, load, gains, ..., "
+                                    "events", "add_arguments", "main"),
+    ("scope", "mrairc_rt.clients.scope", "live scope of a running daemon in the browser (Bokeh server: the scope extra)",
+     "add_arguments", "main"),
 )
 BENCH = (
     ("sim", "mrairc_rt.study.bench_sim", "controller + emulator cost per tick, and the reproduction's wall time"),

@@ -233,3 +233,17 @@ def test_probe(curve_daemon, keys, tmp_path, daemon):
     assert p.returncode == (0 if json.loads(p.stdout)["state"] == "run" else 1)  # no authentication: it answers
     p = run("-m", "mrairc_rt.cli", "probe", "--command-endpoint", f"tcp://127.0.0.1:{free_port()}", "--timeout", "0.5")
     assert p.returncode == 1 and "no reply" in json.loads(p.stdout)["error"]
+
+
+def test_ctl_with_keys_and_without(curve_daemon, keys):
+    # the operator's command line passes the same key flags: an observer key reads, no key cannot connect (exit 4)
+    ep = ["--command-endpoint", curve_daemon.command_endpoint, "--telemetry-endpoint", curve_daemon.telemetry_endpoint]
+    p = run("-m", "mrairc_rt.cli", "ctl", "status", "--json", *ep, "--timeout", "20", "--client-key",
+            keys.file("olga"), "--server-key", keys.file("server", secret=False))
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["state"] == "run"
+    p = run("-m", "mrairc_rt.cli", "ctl", "status", *ep, "--timeout", "2")
+    assert p.returncode == 4 and "Traceback" not in p.stderr, (p.returncode, p.stderr)
+    p = run("-m", "mrairc_rt.cli", "ctl", "load", "10", *ep, "--timeout", "20", "--client-key", keys.file("olga"),
+            "--server-key", keys.file("server", secret=False))
+    assert p.returncode == 3 and "observer" in p.stderr, p.stderr
