@@ -50,10 +50,11 @@ from pathlib import Path
 import numpy as np
 
 from mrairc_rt import protocol as proto
-from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _endpoint, _nonneg, _positive
-from mrairc_rt.clients.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
+from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _nonneg, _positive
+from mrairc_rt.clients.client import (Client, DaemonError,
                                       DaemonTimeout, TelemetrySubscriber)
-from mrairc_rt.clients.keys import add_key_arguments, curve_from_args, release_quietly
+from mrairc_rt.clients.connection import add_connection_arguments, connection_from_args
+from mrairc_rt.clients.keys import release_quietly
 from mrairc_rt.control.metrics import scan_metrics
 
 DEFAULT_OUT = "load_step.png"
@@ -92,13 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-restore", action="store_true", help="leave the daemon's load and controller as the "
                    "last run left them")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--command-endpoint", type=_endpoint("--command-endpoint"), default=DEFAULT_COMMAND_ENDPOINT,
-                   metavar="URL")
-    p.add_argument("--telemetry-endpoint", type=_endpoint("--telemetry-endpoint"), default=DEFAULT_TELEMETRY_ENDPOINT,
-                   metavar="URL")
-    p.add_argument("--timeout", type=_positive("--timeout"), default=5.0, metavar="S",
-                   help="command timeout, and how long to wait for the daemon's first reply, s")
-    add_key_arguments(p)
+    add_connection_arguments(p, timeout=5.0)  # endpoints (or --config), --timeout, --client-key/--server-key
     return p
 
 
@@ -106,9 +101,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = build_parser()
     a = p.parse_args(argv)
     try:
-        a.curve = curve_from_args(a)
-    except ValueError as e:  # a missing or unusable key file: a usage error, exit 2
+        conn = connection_from_args(a)
+    except ValueError as e:  # a missing or unusable key file, a wildcard endpoint from --config: exit 2
         p.error(str(e))
+    a.command_endpoint, a.telemetry_endpoint, a.curve = conn.command_endpoint, conn.telemetry_endpoint, conn.curve
     a.controllers = [c.strip() for c in a.controllers.split(",") if c.strip()]
     bad = [c for c in a.controllers if c not in CONTROLLERS]
     if not a.controllers or bad or len(set(a.controllers)) != len(a.controllers):
@@ -414,6 +410,9 @@ def main(argv=None) -> int:
         except DaemonError as e:  # includes DaemonTimeout
             print(f"load_step: {e.cmd or 'command'}: {e}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:  # Ctrl-C: the running scan was stopped (run_one), load and controller restored
+            print("load_step: interrupted", file=sys.stderr)
+            return 130
     results = {r["controller"]: analyse(r, a) for r in runs}
     ok = all(r["finished"] and r.get("rms_after_um") is not None for r in results.values())
     if not a.no_plot:

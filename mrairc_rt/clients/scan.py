@@ -14,7 +14,8 @@ its scan_finished event, are printed alongside). --json prints one object:
 reported after that long ("no reply from URL within 1 s"), exit status 2.
 --client-key/--server-key: CURVE keys for a daemon with authentication (an operator key; the control lease
 it takes is given back at the end, docs/protocol.md).
-Exit status: 0 done, 1 scan aborted / incomplete, 2 daemon error, timeout or bad arguments.
+Exit status: 0 done, 1 scan aborted / incomplete, 2 daemon error, timeout or bad arguments, 130 interrupted
+(Ctrl-C stops the scan on the daemon).
 """
 
 from __future__ import annotations
@@ -24,10 +25,11 @@ import json
 import math
 import sys
 
-from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _endpoint, _nonneg, _positive
-from mrairc_rt.clients.client import (DEFAULT_COMMAND_ENDPOINT, DEFAULT_TELEMETRY_ENDPOINT, Client, DaemonError,
+from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _nonneg, _positive
+from mrairc_rt.clients.client import (Client, DaemonError,
                                       DaemonTimeout, TelemetrySubscriber, run_scan)
-from mrairc_rt.clients.keys import add_key_arguments, curve_from_args, release_quietly
+from mrairc_rt.clients.connection import add_connection_arguments, connection_from_args
+from mrairc_rt.clients.keys import release_quietly
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,13 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--load-g", type=_nonneg("--load-g"), default=None, help="set the SIL stage's load first")
     p.add_argument("--adapt-reset", action="store_true", help="reset the MRAIRC gains to their initial values first")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--command-endpoint", type=_endpoint("--command-endpoint"), default=DEFAULT_COMMAND_ENDPOINT,
-                   metavar="URL")
-    p.add_argument("--telemetry-endpoint", type=_endpoint("--telemetry-endpoint"), default=DEFAULT_TELEMETRY_ENDPOINT,
-                   metavar="URL")
-    p.add_argument("--timeout", type=_positive("--timeout"), default=5.0, metavar="S",
-                   help="command timeout, and how long to wait for the daemon's first reply, s")
-    add_key_arguments(p)
+    add_connection_arguments(p, timeout=5.0)  # endpoints (or --config), --timeout, --client-key/--server-key
     return p
 
 
@@ -58,9 +54,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = build_parser()
     a = p.parse_args(argv)
     try:
-        a.curve = curve_from_args(a)
-    except ValueError as e:  # a missing or unusable key file: a usage error, exit 2
+        conn = connection_from_args(a)
+    except ValueError as e:  # a missing or unusable key file, a wildcard endpoint from --config: exit 2
         p.error(str(e))
+    a.command_endpoint, a.telemetry_endpoint, a.curve = conn.command_endpoint, conn.telemetry_endpoint, conn.curve
     return a
 
 
@@ -91,6 +88,14 @@ def main(argv=None) -> int:
         except (DaemonError, TimeoutError) as e:
             print(f"scan: {e}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:  # Ctrl-C: the scan is stopped on the daemon (where it is), no traceback
+            try:
+                c.stop()
+                note = "the scan was stopped"
+            except DaemonError:
+                note = "the daemon did not confirm the stop"
+            print(f"scan: interrupted; {note}", file=sys.stderr)
+            return 130
     ev = rec.event or {}
     out = {"scan_id": rec.scan_id, "params": rec.params, "samples": rec.samples, "gaps": rec.gaps,
            "missing": rec.missing, "controller": ev.get("controller_end", a.controller),

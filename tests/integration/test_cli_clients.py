@@ -153,3 +153,25 @@ def test_load_step_figure_goes_to_the_current_directory_not_the_checkout(daemon,
     assert d["out"] == "load_step.png" and (tmp_path / "load_step.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     after = hashlib.sha256(tracked.read_bytes()).hexdigest() if tracked.exists() else None
     assert before == after
+
+
+def test_ctrl_c_in_the_scan_client_stops_the_scan_without_a_traceback(daemon):
+    # issue 12, rough edge 16: Ctrl-C in the demo's scan client ended in a KeyboardInterrupt traceback and left the
+    # scan running on the daemon
+    import signal
+    import time
+
+    from mrairc_rt.clients.client import Client
+
+    p = subprocess.Popen([sys.executable, "-m", "mrairc_rt.clients.scan", "--periods", "200", "--freq-hz", "10",
+                          "--command-endpoint", daemon.command_endpoint, "--telemetry-endpoint",
+                          daemon.telemetry_endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with Client(daemon.command_endpoint, 5.0) as c:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and c.status()["scan"] is None:
+            time.sleep(0.1)
+        assert c.status()["scan"] is not None
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+        assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+        assert c.status()["scan"] is None
