@@ -4,6 +4,8 @@ loop holds afterwards."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from mrairc_rt.config import load_config
@@ -30,11 +32,13 @@ def test_live_identify_over_zeromq_equals_offline(make_daemon):
     for fit in (live, off):
         assert abs(fit["peak_hz"] / tf - 1) < 0.005 and abs(fit["peak_db"] - tdb) < 0.5, fit
         assert abs(fit["dc_gain"] / truth.dc_gain - 1) < 0.02 and abs(fit["xi"] / truth.xi - 1) < 0.10, fit
-    events = []
-    while (m := sub.recv(0.5)) is not None:
-        if m[0] == "evt":
+    # telemetry blocks keep arriving while the loop holds, so drain for a bounded time, not until silence
+    events = [e["event"] for e in sub.events]
+    deadline = time.monotonic() + 10.0
+    while not {"identify_progress", "identify_finished"} <= set(events) and time.monotonic() < deadline:
+        m = sub.recv(0.5)
+        if m is not None and m[0] == "evt":
             events.append(m[1]["event"])
-    events += [e["event"] for e in sub.events]
     assert "identify_progress" in events and "identify_finished" in events, events
     st = c.status()
     assert st["state"] == "run" and st["mode"] == "hold" and st["identify"]["state"] == "idle"
