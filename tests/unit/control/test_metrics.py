@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mrairc_rt.control import references
-from mrairc_rt.control.metrics import delay_compensated, scan_metrics
+from mrairc_rt.control.metrics import delay_compensated, delay_compensated_batch, scan_metrics, scan_window
 
 # --------------------------------------------------------------------------------------------------------
 # Eq. 21-22 brute force, pure Python
@@ -109,6 +109,48 @@ def test_k_max_clipped_to_n_minus_window():
     assert (m.k_star, m.max_um) == (k, pytest.approx(mx))
     m = delay_compensated(y_d, y, window=n, k_max=5)
     assert m.k_max == 0 and m.k_star == 0
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_batch_matches_brute_force_row_by_row(seed):
+    # random walks, and a coarsely rounded sine where several delays tie exactly (the first k must win)
+    r = np.random.default_rng(100 + seed)
+    n = int(r.integers(60, 400))
+    window = int(r.integers(5, n // 2))
+    k_max = int(r.integers(0, n))
+    y_d = np.cumsum(r.standard_normal(n)) if seed % 2 else np.round(np.sin(np.arange(n) / 9.0), 1)
+    y = np.stack([np.roll(y_d, int(r.integers(0, 25))) + (seed % 3) * 0.1 * r.standard_normal(n) for _ in range(4)])
+    m = delay_compensated_batch(y_d, y, window, k_max, stride=int(r.integers(1, 30)), top=int(r.integers(1, 50)))
+    assert m.k_max == min(k_max, n - window)
+    for i in range(len(y)):
+        k, mx, rms = _brute(y_d, y[i], window, k_max)
+        assert m.k_star[i] == k
+        assert m.max_um[i] == pytest.approx(mx, rel=1e-12, abs=1e-15)
+        assert m.rms_um[i] == pytest.approx(rms, rel=1e-12, abs=1e-15)
+    assert np.array_equal(m.at_bound, (m.k_star == m.k_max) & (m.k_max > 0))
+
+
+def test_batch_on_a_delayed_raster_equals_the_scalar_function():
+    ts, f = 1e-4, 2.0
+    y_d = references.raster(ts, f, 2.0, 10.0, periods=5, hold_s=0.2)
+    window, k_max = scan_window(ts, f)
+    assert (window, k_max) == (10000, 200)
+    r = np.random.default_rng(3)
+    y = np.stack([np.concatenate([np.full(d, 10.0), y_d[:-d]]) + r.uniform(-1e-3, 1e-3, len(y_d))
+                  for d in (3, 40, 77, 150)])
+    m = delay_compensated_batch(y_d, y, window, k_max)
+    for i in range(len(y)):
+        s = delay_compensated(y_d, y[i], window, k_max)
+        assert (m.k_star[i], m.max_um[i], m.rms_um[i]) == (s.k_star, s.max_um, pytest.approx(s.rms_um, rel=1e-14))
+
+
+def test_batch_bad_arguments():
+    with pytest.raises(ValueError):
+        delay_compensated_batch(np.zeros(100), np.zeros((2, 99)), 10, 3)
+    with pytest.raises(ValueError):
+        delay_compensated_batch(np.zeros(100), np.zeros((2, 100)), 0, 3)
+    with pytest.raises(ValueError):
+        delay_compensated_batch(np.zeros(100), np.zeros((2, 100)), 10, -1)
 
 
 @pytest.mark.parametrize("kwargs", [dict(window=0, k_max=3), dict(window=101, k_max=3)])
