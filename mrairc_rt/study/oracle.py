@@ -1,10 +1,23 @@
 """The oracle: the best FIXED-gain IRC (kd, kt) for a scenario, found by numerical search. Adaptation can't be
-expected to beat the best constant gains by much, so it is the yardstick for MRAIRC (issue 4).
+expected to beat the best constant gains by much, so it is the yardstick for MRAIRC (issue 4). Offline code.
 
-Search: a log-spaced grid over (kd, kt) restricted to gains whose discrete loop is stable on the scenario's
-plant (closed-loop poles, no simulation needed to reject), then Nelder-Mead in log coordinates from the best
-grid point. Objective: the Eq. 22 RMS of the simulated scenario (the same simulation as ``simulate``).
-Offline code.
+Objectives (``OBJECTIVES``), for one scenario or the worst over a schedule row's cell of loads:
+* ``rms``: the Eq. 22 RMS (over a cell: the worst ratio RMS / RMS* of each load's own rms-oracle);
+* ``max``: the Eq. 22 MAX (over a cell: the worst ratio MAX / MAX*);
+* ``balanced``: the rms objective with the peak error held ``BALANCED_MARGIN`` (12 %) below the fixed IRC
+  design's at every load: the RMS of the best gains among those whose MAX <= 0.88 MAX_IRC (docs/method.md
+  section 4 says why this and not a symmetric compromise, and why 12 %). A violated cap costs ``_PENALTY`` per unit of
+  relative excess (1 % over costs as much as RMS 100 % over its oracle), so the search also ends somewhere
+  sensible where no gains meet it.
+
+Search: gains whose closed loop (the linear part of the run: plant, extra modes, delay, integrators) has a
+pole outside |z| < 1 - 1e-4, or that lie outside ``safe``, are rejected without a run; the rest are
+evaluated by the fast path (``fastsim``: exact, batched) where the scenario is LTI, then Nelder-Mead in log
+gains from the best start. A scenario the fast path refuses (noise, quantisation, a load step) is searched on
+its LTI part (the same scenario without them) and the best ``tick_candidates`` gains found there are
+measured by the per-tick simulation of the real scenario, with ``tick_evals`` more Nelder-Mead steps per tick
+from the best: every number reported is then measured on the real scenario. A run the fast path finds
+saturating is measured per tick as well.
 """
 
 from __future__ import annotations
@@ -15,15 +28,17 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
-from mrairc_rt.wiring import build
 from mrairc_rt.config import Config
-from mrairc_rt.control.discrete import is_stable
+from mrairc_rt.study.fastsim import OK, REJECTED, SATURATED, FixedGainEvaluator, built_for
 from mrairc_rt.study.sim import Scenario, simulate
+from mrairc_rt.wiring import build
 
-
-def _rms(cfg: Config, built, sc: Scenario, kd: float, kt: float) -> tuple[float, dict]:
-    s, _ = simulate(cfg, dataclasses.replace(sc, controller="irc", kd0=kd, kt0=kt), built)
-    return (s["rms_um"] if s["stable"] else math.inf), s
+OBJECTIVES = ("rms", "max", "balanced")
+#: balanced: the peak error at least this fraction below the fixed IRC design's (at every load of a cell): the
+#: 10 % of issue 9 and 2 % so that the design value does not sit on it (docs/method.md section 4)
+BALANCED_MARGIN = 0.12
+_PENALTY = 100.0
+_POLE_MARGIN = 1e-4
 
 
 def _unconstrained(cfg: Config) -> Config:
@@ -33,72 +48,309 @@ def _unconstrained(cfg: Config) -> Config:
             "safe_set": cfg.controller.limits.safe_set.model_copy(update={"enabled": False})})})})
 
 
-def _search(cost, starts, max_evals: int, xatol: float, fatol: float) -> tuple:
-    """The best of ``cost(kd, kt)`` over ``starts`` (gain pairs; ``None`` = infeasible, skipped), then Nelder-Mead
-    in log gains from it (infeasible = 1e3), kept only if better. Returns (value, kd, kt, feasible starts,
-    Nelder-Mead evaluations); kd is None when no start is feasible with a finite cost."""
-    best: tuple[float, float | None, float | None] = (math.inf, None, None)
-    n_ok = 0
-    for kd, kt in starts:
-        v = cost(kd, kt)
-        if v is None:
-            continue
-        n_ok += 1
-        if v < best[0]:
-            best = (v, kd, kt)
-    if best[1] is None or max_evals <= 0:
-        return (*best, n_ok, 0)
+@dataclasses.dataclass(frozen=True)
+class Refs:
+    """Per load of a cell: the rms and max normalisers and the balanced objective's MAX cap (inf = none)."""
 
-    def f(x):
-        v = cost(math.exp(x[0]), math.exp(x[1]))
-        return 1e3 if v is None else v
+    rms: tuple[float, ...]
+    max: tuple[float, ...]
+    cap: tuple[float, ...]
 
-    res = minimize(f, [math.log(best[1]), math.log(best[2])], method="Nelder-Mead",
-                   options={"maxfev": max_evals, "xatol": xatol, "fatol": fatol})
-    if res.fun < best[0]:
-        best = (float(res.fun), math.exp(res.x[0]), math.exp(res.x[1]))
-    return (*best, n_ok, int(res.nfev))
+    @classmethod
+    def raw(cls, n: int = 1, cap: tuple[float, ...] | None = None) -> "Refs":
+        return cls((1.0,) * n, (1.0,) * n, cap or (math.inf,) * n)
+
+
+def score(objective: str, rms: np.ndarray, mx: np.ndarray, refs: Refs) -> np.ndarray:
+    """The objective of gains with these per-load metrics (last axis = the cell's loads); inf if any is."""
+    rms = np.asarray(rms, float)
+    mx = np.asarray(mx, float)
+    r = np.max(rms / np.asarray(refs.rms), axis=-1)
+    m = np.max(mx / np.asarray(refs.max), axis=-1)
+    if objective == "rms":
+        out = r
+    elif objective == "max":
+        out = m
+    elif objective == "balanced":
+        over = np.max(mx / np.asarray(refs.cap), axis=-1) - 1.0
+        out = r + _PENALTY * np.maximum(over, 0.0)
+    else:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    bad = ~(np.all(np.isfinite(rms), axis=-1) & np.all(np.isfinite(mx), axis=-1))
+    return np.where(bad, math.inf, out)
+
+
+class CellEvaluator:
+    """Fixed gains on a scenario at each load of a cell: (RMS, MAX) per load, by the fast path where it
+    applies, else (and for runs it finds saturating) by the per-tick simulation. ``feasible`` is the pole
+    test (every load) and the ``safe`` set.
+
+    ``links`` ((load, kd_nb, kt_nb), ...) add columns where the gains are the midpoint of the candidate's and a
+    neighbouring schedule row's, at the load half-way to it: what the schedule interpolates there."""
+
+    def __init__(self, cfg: Config, sc: Scenario, loads_g: tuple[float, ...], safe=None, links=()) -> None:
+        self.cfg = _unconstrained(cfg)
+        self.built = built_for(self.cfg)
+        self.sc = dataclasses.replace(sc, controller="irc")
+        self.cell = tuple(float(g) for g in loads_g)
+        self.loads = self.cell + tuple(float(h) for h, _, _ in links)
+        self._nb = np.array([[math.nan, math.nan]] * len(self.cell) + [[float(a), float(b)] for _, a, b in links])
+        self.safe = safe
+        self.lin = FixedGainEvaluator(self.cfg, self.sc, self.built, require_lti=False)
+        self.lti = self.lin.why_not is None
+        # a load step visits more plants: the gains must be stable on every one of them
+        self.visited = tuple(sorted({g for _, g in self.sc.load_steps} - set(self.cell)))
+        self.counts = {"fast": 0, "ticks": 0}
+
+    def _columns(self, kd, kt) -> tuple[np.ndarray, np.ndarray]:
+        """Per candidate and column, the gains run there: (B, L) each."""
+        kd = np.asarray(kd, float)[:, None]
+        kt = np.asarray(kt, float)[:, None]
+        link = ~np.isnan(self._nb[:, 0])
+        ckd = np.where(link, 0.5 * (kd + self._nb[:, 0]), kd)
+        ckt = np.where(link, 0.5 * (kt + self._nb[:, 1]), kt)
+        return ckd, ckt
+
+    def _in_safe(self, kd, kt) -> np.ndarray:
+        if self.safe is None:
+            return np.ones(len(np.atleast_1d(kd)), bool)
+        return np.array([self.safe.contains(float(a), float(b)) for a, b in zip(np.atleast_1d(kd), np.atleast_1d(kt))])
+
+    def feasible(self, kd, kt) -> np.ndarray:
+        kd, kt = np.atleast_1d(np.asarray(kd, float)), np.atleast_1d(np.asarray(kt, float))
+        ckd, ckt = self._columns(kd, kt)
+        loads = np.broadcast_to(np.array(self.loads), ckd.shape)
+        ok = self.lin.stable(loads.ravel(), ckd.ravel(), ckt.ravel(), _POLE_MARGIN).reshape(ckd.shape).all(axis=1)
+        for g in self.visited:
+            ok &= self.lin.stable(np.full(len(kd), g), kd, kt, _POLE_MARGIN)
+        return ok & self._in_safe(kd, kt)
+
+    def evaluate(self, kd: float, kt: float, per_tick: bool = False):
+        """One pair of gains: None if infeasible, else (RMS, MAX), each (1, n_columns) (the fast path tests the
+        poles on the loops it builds anyway: one pass)."""
+        if not self._in_safe(kd, kt)[0]:
+            return None
+        if per_tick or not self.lti or self.visited:
+            return self.metrics([kd], [kt], per_tick) if self.feasible([kd], [kt])[0] else None
+        ckd, ckt = self._columns([kd], [kt])
+        r = self.lin.run(self.loads, ckd[0], ckt[0], pole_margin=_POLE_MARGIN)
+        self.counts["fast"] += len(self.loads)
+        if np.any(r["status"] == REJECTED):
+            return None
+        rms, mx = r["rms_um"][None, :].copy(), r["max_um"][None, :].copy()
+        for j in np.nonzero(r["status"] == SATURATED)[0]:
+            rms[0, j], mx[0, j] = self.ticks(dataclasses.replace(self.sc, load_g=self.loads[j]), ckd[0, j], ckt[0, j])
+        return rms, mx
+
+    def ticks(self, sc: Scenario, kd: float, kt: float) -> tuple[float, float]:
+        self.counts["ticks"] += 1
+        s, _ = simulate(self.cfg, dataclasses.replace(sc, kd0=float(kd), kt0=float(kt)), self.built)
+        return (s["rms_um"], s["max_um"]) if s["stable"] else (math.inf, math.inf)
+
+    def metrics(self, kd, kt, per_tick: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(RMS, MAX), each (B, n_columns). ``per_tick``: the real scenario by the per-tick simulation; else the
+        fast path (for a non-LTI scenario: its LTI part, the worst over the loads a load step visits)."""
+        ckd, ckt = self._columns(kd, kt)
+        nb, nl = ckd.shape
+        rms, mx = np.full((nb, nl), math.inf), np.full((nb, nl), math.inf)
+        if per_tick:
+            for i in range(nb):
+                for j, g in enumerate(self.loads):
+                    rms[i, j], mx[i, j] = self.ticks(dataclasses.replace(self.sc, load_g=g), ckd[i, j], ckt[i, j])
+            return rms, mx
+        ev = self.lin if self.lti else _lti_part(self)
+        loads = np.broadcast_to(np.array(self.loads), ckd.shape)
+        r = ev.run(loads.ravel(), ckd.ravel(), ckt.ravel())
+        self.counts["fast"] += nb * nl
+        rms[:], mx[:] = r["rms_um"].reshape(nb, nl), r["max_um"].reshape(nb, nl)
+        for i, j in zip(*np.nonzero(r["status"].reshape(nb, nl) == SATURATED)):
+            rms[i, j], mx[i, j] = self.ticks(dataclasses.replace(ev.sc, load_g=self.loads[j]), ckd[i, j], ckt[i, j])
+        for g in self.visited:  # the surrogate of a load step: the worst of the loads it visits
+            rv = ev.run(np.full(nb, g), ckd[:, 0], ckt[:, 0])
+            self.counts["fast"] += nb
+            rms[:, 0] = np.maximum(rms[:, 0], rv["rms_um"])
+            mx[:, 0] = np.maximum(mx[:, 0], rv["max_um"])
+        return rms, mx
+
+
+def _lti_part(ev: CellEvaluator) -> FixedGainEvaluator:
+    """The scenario without what makes it non-LTI (noise, quantisation, load steps): the surrogate a non-LTI
+    scenario is searched on."""
+    part = getattr(ev, "_part", None)
+    if part is None:
+        sc = dataclasses.replace(ev.sc, noise_nm=0.0, quantize=False, load_steps=())
+        cfg = ev.cfg.model_copy(update={"hal": ev.cfg.hal.model_copy(update={
+            "sil": ev.cfg.hal.sil.model_copy(update={"noise_nm_rms": 0.0, "quantize": False, "hysteresis": None})})})
+        part = ev._part = FixedGainEvaluator(cfg, sc, ev.built)
+    return part
+
+
+def safe_grid(safe, n_kd: int, n_kt: int, kt_min: float = 50.0) -> list[tuple[float, float]]:
+    """An ``n_kd`` x ``n_kt`` grid inside the all-load stable set: kd log-spaced over its range, kt log-spaced
+    from ``kt_min`` to the set's bound at that kd."""
+    out = []
+    for kd in np.geomspace(safe.kd_min, safe.kd_max, n_kd):
+        top = safe.kt_limit(float(kd))
+        out += [(float(kd), float(kt)) for kt in np.geomspace(min(kt_min, top), top, n_kt)
+                if safe.contains(float(kd), float(kt))]
+    return out
 
 
 def _grid(kd_range, kt_range, n_grid: int) -> list[tuple[float, float]]:
     return [(float(kd), float(kt)) for kd in np.geomspace(*kd_range, n_grid) for kt in np.geomspace(*kt_range, n_grid)]
 
 
+def _nelder_mead(cost, x0: tuple[float, float], max_evals: int, xatol: float, fatol: float):
+    """Nelder-Mead in log gains from ``x0``; ``cost(kd, kt)`` -> value or None (infeasible = 1e3)."""
+    def f(x):
+        v = cost(math.exp(x[0]), math.exp(x[1]))
+        return 1e3 if v is None or not math.isfinite(v) else v
+
+    res = minimize(f, [math.log(x0[0]), math.log(x0[1])], method="Nelder-Mead",
+                   options={"maxfev": max_evals, "xatol": xatol, "fatol": fatol})
+    return float(res.fun), math.exp(res.x[0]), math.exp(res.x[1]), int(res.nfev)
+
+
+class Starts(tuple):
+    """(feasible gains (B, 2), RMS (B, L), MAX (B, L)) of a batch of starts, evaluated once for several searches."""
+
+
+def evaluate_starts(ev: CellEvaluator, starts) -> Starts:
+    starts = np.array([(float(a), float(b)) for a, b in starts], float).reshape(-1, 2)
+    feas = ev.feasible(starts[:, 0], starts[:, 1]) if len(starts) else np.zeros(0, bool)
+    cand = starts[feas]
+    if not len(cand):
+        return Starts((cand, np.zeros((0, len(ev.loads))), np.zeros((0, len(ev.loads)))))
+    rms, mx = ev.metrics(cand[:, 0], cand[:, 1])
+    return Starts((cand, rms, mx))
+
+
+#: batched local grids after the starts: (points per axis, half-span of log kd, half-span of log kt, how many
+#: of the best distinct points so far each level is centred on). The RMS surface has narrow valleys (k* jumps
+#: across a fraction of a percent of kt), which Nelder-Mead alone, from one start, often steps over.
+LOCAL_LEVELS = ((5, 0.25, 0.06, 2), (5, 0.06, 0.015, 1))
+
+
+def _local_grid(kd: float, kt: float, n: int, skd: float, skt: float) -> list[tuple[float, float]]:
+    return [(kd * math.exp(a), kt * math.exp(b)) for a in np.linspace(-skd, skd, n) for b in np.linspace(-skt, skt, n)]
+
+
+def search(ev: CellEvaluator, objective: str, refs: Refs, starts, max_evals: int, xatol: float = 0.01,
+           fatol: float = 1e-6, tick_candidates: int = 4, tick_evals: int = 12, local=LOCAL_LEVELS) -> dict:
+    """The gains that minimise ``objective`` on ``ev``'s cell: ``starts`` (gain pairs evaluated as one batch, or
+    a ``Starts`` already evaluated), then the batched local grids ``local`` around the best, then Nelder-Mead
+    from the best. A non-LTI scenario: the search runs on its LTI part, then its best ``tick_candidates`` and
+    ``tick_evals`` Nelder-Mead steps are measured per tick on the real scenario. Returns the gains, the score,
+    per-load RMS and MAX, and the evaluation counts; kd is None when no start is feasible."""
+    cand, rms, mx = starts if isinstance(starts, Starts) else evaluate_starts(ev, starts)
+    out = {"kd": None, "kt": None, "score": math.inf, "rms_um": None, "max_um": None, "objective": objective,
+           "feasible_starts": int(len(cand))}
+    if not len(cand):
+        return {**out, "evaluations": dict(ev.counts)}
+    sc = score(objective, rms, mx, refs)
+    pool = [(float(v), float(a), float(b)) for v, (a, b) in zip(sc, cand) if math.isfinite(v)]
+
+    def cost(kd, kt, per_tick=False):
+        rm = ev.evaluate(kd, kt, per_tick)
+        return None if rm is None else float(score(objective, rm[0], rm[1], refs)[0])
+
+    for n, skd, skt, k in local if max_evals > 0 else ():
+        centres = []
+        for v, a, b in sorted(pool):  # the best k points that are not in one another's grid
+            if all(abs(math.log(a / c[0])) > skd or abs(math.log(b / c[1])) > skt for c in centres):
+                centres.append((a, b))
+            if len(centres) == k:
+                break
+        for a, b in centres:
+            c2, r2, m2 = evaluate_starts(ev, _local_grid(a, b, n, skd, skt))
+            pool += [(float(v), float(x), float(y)) for v, (x, y) in zip(score(objective, r2, m2, refs), c2)
+                     if math.isfinite(v)]
+    best = min(pool) if pool else (math.inf, float(cand[int(np.argmin(sc))][0]), float(cand[int(np.argmin(sc))][1]))
+    if max_evals > 0 and math.isfinite(best[0]):
+        v, kd, kt, _ = _nelder_mead(cost, best[1:], max_evals, xatol, fatol)
+        if v < best[0] and cost(kd, kt) is not None:
+            best = (v, kd, kt)
+    if not ev.lti:  # measure on the real scenario: the LTI part's best few, then a short search per tick
+        order = [(a, b) for _, a, b in sorted(pool)][:max(tick_candidates - 1, 0)]
+        picks = [best[1:]] + order
+        vals = [(cost(kd, kt, per_tick=True), kd, kt) for kd, kt in picks]
+        vals = [(v, kd, kt) for v, kd, kt in vals if v is not None]
+        best = min(vals) if vals else (math.inf, *best[1:])
+        if tick_evals > 0 and math.isfinite(best[0]):
+            v, kd, kt, _ = _nelder_mead(lambda a, b: cost(a, b, per_tick=True), best[1:], tick_evals, xatol, fatol)
+            if v < best[0] and cost(kd, kt) is not None:
+                best = (v, kd, kt)
+    rms, mx = ev.metrics([best[1]], [best[2]], per_tick=not ev.lti)
+    return {**out, "kd": best[1], "kt": best[2], "score": float(score(objective, rms, mx, refs)[0]),
+            "rms_um": rms[0].tolist(), "max_um": mx[0].tolist(), "evaluations": dict(ev.counts)}
+
+
+def irc_metrics(cfg: Config, sc: Scenario, loads_g: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(RMS, MAX) of the fixed IRC design gains at each load (fast path or per tick)."""
+    b = built_for(cfg)
+    ev = CellEvaluator(cfg, sc, loads_g)
+    r, m = ev.metrics([b.design.kd], [b.design.kt], per_tick=not ev.lti)
+    return r[0], m[0]
+
+
+def balanced_cap(irc_max_um) -> tuple[float, ...]:
+    return tuple((1.0 - BALANCED_MARGIN) * float(m) for m in np.atleast_1d(irc_max_um))
+
+
 def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle_rms_um: tuple[float, ...],
                  seeds: tuple[tuple[float, float], ...] = (), safe=None, n_grid: int = 5, max_evals: int = 60,
-                 kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0)) -> dict:
-    """Fixed gains that minimise the WORST ratio RMS(load) / oracle_rms(load) over ``loads_g`` (one schedule
-    row's cell: the row's load and the loads half-way to its neighbours), stable for all of them and inside
-    ``safe``. The RMS surface (Eq. 22 at the MAX-optimal delay of Eq. 21) is discontinuous in the gains where
-    k* jumps, so an oracle optimum often sits on the edge of a cliff: 10 g off, the same gains cost 1.4x.
-    Minimising the worst ratio keeps the row off the cliffs of its whole cell, and normalising by each load's
-    own oracle keeps the heaviest load of the cell (largest RMS) from dominating. Start: the best of
-    ``seeds`` (e.g. the oracle gains of the cell's loads) and a coarse grid, then Nelder-Mead in log gains."""
+                 kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0), objective: str = "rms",
+                 oracle_max_um: tuple[float, ...] | None = None, irc_max_um: tuple[float, ...] | None = None,
+                 links: tuple = (), local=LOCAL_LEVELS) -> dict:
+    """Fixed gains that minimise the worst over ``loads_g`` (one schedule row's cell: the row's load and the
+    loads half-way to its neighbours) of the objective's ratio to each load's oracle, stable for all of them
+    and inside ``safe``: ``rms`` the worst RMS / RMS*, ``max`` the worst MAX / MAX*, ``balanced`` the worst
+    RMS / RMS* with MAX below IRC's by ``BALANCED_MARGIN`` at every load. The RMS surface (Eq. 22 at the
+    MAX-optimal delay of Eq. 21) is discontinuous in the gains where k* jumps, so a single load's optimum often
+    sits on the edge of a cliff: 10 g off, the same gains cost 1.4x. Minimising the worst ratio keeps the row
+    off the cliffs of its whole cell, and normalising by each load's own oracle keeps the heaviest load of the
+    cell (largest RMS) from dominating. ``links`` ((load, kd_nb, kt_nb, rms*, max*, irc_max), ...): the
+    half-way loads to the neighbouring rows, where the schedule runs the midpoint of this row's and the
+    neighbour's gains; they join the worst case, so the row is also chosen to interpolate well. Start: the
+    best of ``seeds`` (e.g. the oracle gains of the cell's loads) and a coarse grid (inside ``safe`` when
+    given), then Nelder-Mead in log gains."""
     if len(loads_g) != len(oracle_rms_um) or not loads_g:
         raise ValueError("one oracle RMS per load")
-    cfg = _unconstrained(cfg)
-    built = build(cfg)
-    scs = [Scenario(controller="irc", load_g=g, freq_hz=freq_hz) for g in loads_g]
-    plants = [cfg.stage.model_for(g) for g in loads_g]
-    d, ts, delay = built.design.d, cfg.ts_s, cfg.loop.compute_delay_samples
-
-    def ratios(kd, kt):
-        if not (all(is_stable(p, d, kd, kt, ts, delay, 1e-4) for p in plants)
-                and (safe is None or safe.contains(kd, kt))):
-            return None
-        return [_rms(cfg, built, c, kd, kt)[0] / o for c, o in zip(scs, oracle_rms_um)]
-
-    def worst(kd, kt):
-        r = ratios(kd, kt)
-        return None if r is None else max(r)
-
-    starts = [(float(kd), float(kt)) for kd, kt in seeds] + _grid(kd_range, kt_range, n_grid)
-    _, kd, kt, _, _ = _search(worst, starts, max_evals, xatol=0.003, fatol=1e-4)
-    if kd is None:
+    n = len(loads_g)
+    if objective == "max" and (oracle_max_um is None or len(oracle_max_um) != n):
+        raise ValueError("objective max needs one oracle MAX per load")
+    if objective == "balanced" and (irc_max_um is None or len(irc_max_um) != n):
+        raise ValueError("objective balanced needs IRC's MAX at every load")
+    links = tuple(tuple(x) for x in links)
+    cols_rms = tuple(oracle_rms_um) + tuple(x[3] for x in links)
+    cols_max = tuple(oracle_max_um or (1.0,) * n) + tuple(x[4] for x in links)
+    caps = (balanced_cap(tuple(irc_max_um) + tuple(x[5] for x in links)) if objective == "balanced"
+            else (math.inf,) * (n + len(links)))
+    refs = Refs(cols_rms, cols_max, caps)
+    ev = CellEvaluator(cfg, Scenario(controller="irc", load_g=loads_g[0], freq_hz=freq_hz), loads_g, safe,
+                       links=tuple(x[:3] for x in links))
+    grid = safe_grid(safe, n_grid, n_grid) if safe is not None else _grid(kd_range, kt_range, n_grid)
+    starts = [(float(kd), float(kt)) for kd, kt in seeds] + grid
+    r = search(ev, objective, refs, starts, max_evals, xatol=0.003, fatol=1e-4, local=local)
+    if r["kd"] is None:
         raise ValueError(f"no gains stable for every load of {loads_g} inside the safe set")
-    r = ratios(kd, kt)
-    return {"freq_hz": freq_hz, "loads_g": list(loads_g), "kd": kd, "kt": kt, "worst_ratio": max(r),
-            "ratios": r, "oracle_rms_um": list(oracle_rms_um), "seeds": [list(x) for x in seeds]}
+    rms, mx = r["rms_um"][:n], r["max_um"][:n]
+    ratios = [a / b for a, b in zip(rms, oracle_rms_um)]
+    out = {"freq_hz": freq_hz, "loads_g": list(loads_g), "kd": r["kd"], "kt": r["kt"], "objective": objective,
+           "score": r["score"], "cell_score": float(score(objective, np.array(rms), np.array(mx),
+                                                          Refs(cols_rms[:n], cols_max[:n], caps[:n]))),
+           "worst_ratio": max(ratios), "ratios": ratios, "rms_um": rms, "max_um": mx,
+           "oracle_rms_um": list(oracle_rms_um), "seeds": [list(x) for x in seeds], "evaluations": r["evaluations"]}
+    if oracle_max_um is not None:
+        out["oracle_max_um"] = list(oracle_max_um)
+        out["max_ratios"] = [a / b for a, b in zip(mx, oracle_max_um)]
+        out["worst_max_ratio"] = max(out["max_ratios"])
+    if objective == "balanced":
+        out["max_cap_um"] = list(caps[:n])
+    if links:
+        out["links"] = [{"load_g": x[0], "kd_nb": x[1], "kt_nb": x[2], "rms_um": a, "max_um": b}
+                        for x, a, b in zip(links, r["rms_um"][n:], r["max_um"][n:])]
+    return out
 
 
 def schedule_seeds(cfg: Config, sc: Scenario) -> tuple[tuple[float, float], ...]:
@@ -114,40 +366,102 @@ def schedule_seeds(cfg: Config, sc: Scenario) -> tuple[tuple[float, float], ...]
 
 
 def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0),
-           refine: bool = True, max_evals: int = 60, safe=None, seeds: tuple[tuple[float, float], ...] = ()) -> dict:
-    """Best fixed gains for ``sc`` (its controller field is ignored). With ``safe`` (a SafeSet), only gains
-    inside it are considered: the best gains that are also stable for every load of the envelope. ``seeds``:
-    gains tried beside the grid (the refinement starts from the best of all)."""
-    # unconstrained by the run-time box: the oracle searches every gain the loop is stable with
-    cfg = _unconstrained(cfg)
-    built = build(cfg)
-    plant = cfg.stage.model_for(sc.load_g)
-    d, ts, delay = built.design.d, cfg.ts_s, cfg.loop.compute_delay_samples
-
-    def rms(kd, kt):
-        if not is_stable(plant, d, kd, kt, ts, delay, 1e-4) or (safe is not None and not safe.contains(kd, kt)):
-            return None
-        return _rms(cfg, built, sc, kd, kt)[0]
-
+           refine: bool = True, max_evals: int = 60, safe=None, seeds: tuple[tuple[float, float], ...] = (),
+           objective: str = "rms", tick_candidates: int = 4, tick_evals: int = 12) -> dict:
+    """Best fixed gains for ``sc`` (its controller field is ignored) by ``objective``. With ``safe`` (a SafeSet),
+    only gains inside it are considered: the best gains that are also stable for every load of the envelope.
+    ``seeds``: gains tried beside the grid (the refinement starts from the best of all). ``balanced`` first
+    finds the rms optimum (its normaliser) and IRC's MAX (its cap)."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    ev = CellEvaluator(cfg, sc, (sc.load_g,), safe)
     starts = _grid(kd_range, kt_range, n_grid) + [(float(a), float(b)) for a, b in seeds]
-    _, kd, kt, n_ok, n_nm = _search(rms, starts, max_evals if refine else 0, xatol=0.01, fatol=1e-6)
-    if kd is None:
+    kw = dict(max_evals=max_evals if refine else 0, tick_candidates=tick_candidates, tick_evals=tick_evals)
+    refs, extra = Refs.raw(), {}
+    if objective == "balanced":
+        base = search(ev, "rms", Refs.raw(), starts, **kw)
+        if base["kd"] is None:
+            raise ValueError("no stable fixed gains found in the search box")
+        irc_r, irc_m = irc_metrics(cfg, sc, (sc.load_g,))
+        refs = Refs((base["rms_um"][0],), (1.0,), balanced_cap(irc_m))
+        starts = starts + [(base["kd"], base["kt"])]
+        extra = {"rms_oracle_um": base["rms_um"][0], "irc_max_um": float(irc_m[0]), "max_cap_um": refs.cap[0]}
+    r = search(ev, objective, refs, starts, **kw)
+    if r["kd"] is None:
         raise ValueError("no stable fixed gains found in the search box")
-    evals = n_ok + n_nm
-    r, s = _rms(cfg, built, sc, kd, kt)
-    return {"load_g": sc.load_g, "freq_hz": sc.freq_hz, "amplitude_um": sc.amplitude_um, "kd": kd, "kt": kt,
-            "rms_um": r, "max_um": s["max_um"], "k_star": s["k_star"], "evaluations": evals}
+    kd, kt = r["kd"], r["kt"]
+    k_star = None
+    if ev.lti:
+        m = ev.lin.run(sc.load_g, kd, kt)
+        k_star = int(m["k_star"][0]) if m["status"][0] == OK else None
+    c = ev.counts
+    return {"load_g": sc.load_g, "freq_hz": sc.freq_hz, "amplitude_um": sc.amplitude_um, "objective": objective,
+            "kd": kd, "kt": kt, "rms_um": r["rms_um"][0], "max_um": r["max_um"][0], "k_star": k_star,
+            "score": r["score"], **extra, "evaluations": c["fast"] + c["ticks"], "fast_evaluations": c["fast"],
+            "tick_evaluations": c["ticks"], "fast_path": ev.lti}
+
+
+def pareto(points: list[dict]) -> list[dict]:
+    """The non-dominated points (smaller MAX and RMS), sorted by MAX."""
+    pts = sorted((p for p in points if math.isfinite(p["max_um"]) and math.isfinite(p["rms_um"])),
+                 key=lambda p: (p["max_um"], p["rms_um"]))
+    out, best = [], math.inf
+    for p in pts:
+        if p["rms_um"] < best:
+            out.append(p)
+            best = p["rms_um"]
+    return out
+
+
+def front(cfg: Config, sc: Scenario, safe=None, n_kd: int = 45, n_kt: int = 40, kt_min: float = 50.0,
+          optima: bool = True) -> dict:
+    """The Pareto front (MAX vs RMS) of fixed gains inside the all-load stable set ``safe`` (default: the
+    configured one) for ``sc``: an ``n_kd`` x ``n_kt`` grid over the set (kd log-spaced over its range, kt
+    log-spaced from ``kt_min`` to the set's bound at that kd) plus, with ``optima``, the rms, max and
+    balanced oracles inside the set. The fast path only (an LTI scenario)."""
+    safe = safe if safe is not None else built_for(cfg).limits.safe
+    if safe is None:
+        raise ValueError("the front needs the all-load stable set (controller.limits.safe_set.enabled)")
+    ev = CellEvaluator(cfg, sc, (sc.load_g,), safe)
+    if not ev.lti:
+        from mrairc_rt.study.fastsim import NotLti  # noqa: PLC0415
+
+        raise NotLti(f"the front is computed by the fast path only: {ev.lin.why_not}")
+    grid = np.array(safe_grid(safe, n_kd, n_kt, kt_min))
+    ok = ev.feasible(grid[:, 0], grid[:, 1])
+    g = grid[ok]
+    rms, mx = ev.metrics(g[:, 0], g[:, 1])
+    pts = [{"kd": float(a), "kt": float(b), "max_um": float(m), "rms_um": float(r), "source": "grid"}
+           for (a, b), r, m in zip(g, rms[:, 0], mx[:, 0])]
+    opt = {}
+    if optima:
+        for obj in OBJECTIVES:
+            o = oracle(cfg, sc, safe=safe, objective=obj, seeds=tuple((p["kd"], p["kt"]) for p in pareto(pts)))
+            opt[obj] = {k: o[k] for k in ("kd", "kt", "rms_um", "max_um")}
+            pts.append({**opt[obj], "source": f"{obj} oracle"})
+    b = built_for(cfg)
+    irc_r, irc_m = irc_metrics(cfg, sc, (sc.load_g,))
+    return {"load_g": sc.load_g, "freq_hz": sc.freq_hz, "amplitude_um": sc.amplitude_um,
+            "grid": [n_kd, n_kt], "evaluated": int(len(g)), "front": pareto(pts), "optima": opt,
+            "irc": {"kd": b.design.kd, "kt": b.design.kt, "rms_um": float(irc_r[0]), "max_um": float(irc_m[0])}}
 
 
 # ---- CLI: mrairc-rt oracle -----------------------------------------------------------------------------------------
 def add_arguments(p) -> None:
     from mrairc_rt.argtypes import _nonneg, _positive  # noqa: PLC0415
 
-    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0)
-    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0)
-    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0)
-    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0)
-    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0)
+    p.add_argument("--load-g", type=_nonneg("--load-g"), default=1000.0, help="(default %(default)s)")
+    p.add_argument("--freq-hz", type=_positive("--freq-hz"), default=10.0, help="(default %(default)s)")
+    p.add_argument("--amplitude-um", type=_nonneg("--amplitude-um"), default=2.0, help="(default %(default)s)")
+    p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0, help="(default %(default)s)")
+    p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0, help="(default %(default)s)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="rms",
+                   help="what the best gains minimise: rms, max, or balanced = the RMS with MAX held 12 %% below "
+                        "IRC's (default %(default)s)")
+    p.add_argument("--safe", action="store_true",
+                   help="only gains inside the set that is stable for every load of the envelope")
+    p.add_argument("--front", action="store_true",
+                   help="print the Pareto front (MAX vs RMS) of fixed gains inside the all-load stable set instead")
     p.add_argument("--json", action="store_true")
 
 
@@ -161,7 +475,20 @@ def main(args) -> int:
     sc = Scenario(controller="irc", load_g=args.load_g, freq_hz=args.freq_hz, amplitude_um=args.amplitude_um,
                   offset_um=args.offset_um, scan_s=args.duration_s)
     t0 = time.perf_counter()
-    out = oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
+    if args.front:
+        out = front(cfg, sc)
+    else:
+        safe = built_for(cfg).limits.safe if args.safe else None
+        out = oracle(cfg, sc, seeds=schedule_seeds(cfg, sc), objective=args.objective, safe=safe)
     out["wall_s"] = time.perf_counter() - t0
-    print(_json(out) if args.json else "\n".join(f"{k:>12}: {v}" for k, v in out.items()))
+    if args.json:
+        print(_json(out))
+    elif args.front:
+        print(f"{'MAX (um)':>10} {'RMS (um)':>10} {'kd':>9} {'kt':>8}  source")
+        for p in out["front"]:
+            print(f"{p['max_um']:10.5f} {p['rms_um']:10.5f} {p['kd']:9.1f} {p['kt']:8.2f}  {p['source']}")
+        i = out["irc"]
+        print(f"IRC: MAX {i['max_um']:.5f} RMS {i['rms_um']:.5f} um; {out['evaluated']} gains in {out['wall_s']:.2f} s")
+    else:
+        print("\n".join(f"{k:>16}: {v}" for k, v in out.items()))
     return 0

@@ -1,15 +1,19 @@
 """``mrairc-rt tune``: the adaptation's free parameters chosen by search instead of the paper's trial and
 error (its Step 4). Offline code.
 
-Stage 1, the gain schedule (``--schedule compute``): the oracle (best fixed IRC gains, numerical search,
-restricted to the gain set that is stable for EVERY load of the envelope) at every schedule row's load and
-half-way between rows, then for each (row, scan frequency) the gains with the smallest worst ratio to those
-oracles over the row's cell. That table is what the MMST law switches to.
+Stage 1, the gain schedule (``--schedule compute``, ``--objective rms|max|balanced``): at every schedule row's
+load and half-way between rows, the rms- and max-oracles (best fixed IRC gains, restricted to the gain set that
+is stable for EVERY load of the envelope) and the fixed IRC design's MAX; then for each (row, scan frequency)
+the gains that minimise the objective's worst ratio over the row's cell, and two smoothing passes that add
+the gains the schedule interpolates half-way to each neighbouring row to the worst case. Every fixed-gain
+evaluation here is the fast path (``fastsim``: exact, batched). That table is what the MMST law switches to;
+``--schedule-only`` stops there.
 Stage 2, the free parameters of the law (estimator time constant, switching hysteresis, gain slew): each
 candidate runs on a scenario set drawn from the envelope (the paper's grid plus seeded random scenarios:
 load 0-1500 g, 1-50 Hz, 0.2-10 um, offsets inside the stroke, noise up to 3 nm, quantisation, an unmodelled
 second mode, live load steps); the winner minimises the worst RMS ratio to each scenario's own oracle,
-subject to stability in every scenario.
+subject to stability in every scenario. Those runs are adaptive: per tick. The oracles of the noisy or
+quantised scenarios are searched on their LTI part and measured per tick (``oracle.search``).
 
 Every job goes through one ``concurrent.futures.Executor``: local processes by default, or a Dask
 distributed cluster (``--scheduler ADDRESS``, ``client.get_executor()``): the same code path. Each finished
@@ -51,25 +55,53 @@ def _cfg(cfg_dict: dict) -> Config:
 
 
 def job_point_oracle(cfg_dict: dict, freq_hz: float, load_g: float, n_grid: int, max_evals: int) -> dict:
-    """The oracle (best fixed gains) of the schedule's scenario at one load, inside the all-load stable set."""
-    from mrairc_rt.wiring import build
-    from mrairc_rt.study.oracle import oracle
+    """At one load, inside the all-load stable set: the rms-oracle (kd, kt, rms_um), the max-oracle (max_kd,
+    max_kt, max_um) and the fixed IRC design's RMS and MAX (the balanced objective's cap)."""
+    from mrairc_rt.study.oracle import CellEvaluator, Refs, evaluate_starts, irc_metrics, safe_grid, search
     from mrairc_rt.study.sim import Scenario
+    from mrairc_rt.study.fastsim import built_for
 
     cfg = _cfg(cfg_dict)
-    r = oracle(cfg, Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz), n_grid=n_grid,
-               max_evals=max_evals, safe=build(cfg).limits.safe)
-    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"]}
+    sc = Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz)
+    safe = built_for(cfg).limits.safe
+    ev = CellEvaluator(cfg, sc, (load_g,), safe)
+    starts = evaluate_starts(ev, safe_grid(safe, n_grid, n_grid))  # one batch for both searches
+    r = search(ev, "rms", Refs.raw(), starts, max_evals)
+    m = search(ev, "max", Refs.raw(), starts, max_evals)
+    irc_r, irc_m = irc_metrics(cfg, sc, (load_g,))
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"][0], "max_kd": m["kd"], "max_kt": m["kt"],
+            "max_um": m["max_um"][0], "irc_rms_um": float(irc_r[0]), "irc_max_um": float(irc_m[0])}
+
+
+def job_point_polish(cfg_dict: dict, freq_hz: float, load_g: float, seeds_rms: list, seeds_max: list,
+                     max_evals: int) -> dict:
+    """Both oracles at one load restarted from the given gains (the neighbouring loads' optima)."""
+    from mrairc_rt.study.oracle import CellEvaluator, Refs, search
+    from mrairc_rt.study.sim import Scenario
+    from mrairc_rt.study.fastsim import built_for
+
+    cfg = _cfg(cfg_dict)
+    ev = CellEvaluator(cfg, Scenario(controller="irc", load_g=load_g, freq_hz=freq_hz), (load_g,),
+                       built_for(cfg).limits.safe)
+    r = search(ev, "rms", Refs.raw(), seeds_rms, max_evals, xatol=0.003, fatol=1e-6, local=())
+    m = search(ev, "max", Refs.raw(), seeds_max, max_evals, xatol=0.003, fatol=1e-6, local=())
+    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"][0] if r["kd"] is not None else math.inf,
+            "max_kd": m["kd"], "max_kt": m["kt"], "max_um": m["max_um"][0] if m["kd"] is not None else math.inf}
 
 
 def job_schedule_row(cfg_dict: dict, freq_hz: float, loads_g: list[float], oracle_rms_um: list[float],
-                     seeds: list[list[float]], n_grid: int, max_evals: int) -> dict:
-    from mrairc_rt.wiring import build
-    from mrairc_rt.study.oracle import robust_gains
+                     seeds: list[list[float]], n_grid: int, max_evals: int, objective: str = "rms",
+                     oracle_max_um: list[float] | None = None, irc_max_um: list[float] | None = None,
+                     links: list | None = None) -> dict:
+    from mrairc_rt.study.fastsim import built_for
+    from mrairc_rt.study.oracle import LOCAL_LEVELS, robust_gains
 
     cfg = _cfg(cfg_dict)
     return robust_gains(cfg, freq_hz, tuple(loads_g), tuple(oracle_rms_um), tuple(map(tuple, seeds)),
-                        safe=build(cfg).limits.safe, n_grid=n_grid, max_evals=max_evals)
+                        safe=built_for(cfg).limits.safe, n_grid=n_grid, max_evals=max_evals, objective=objective,
+                        oracle_max_um=None if oracle_max_um is None else tuple(oracle_max_um),
+                        irc_max_um=None if irc_max_um is None else tuple(irc_max_um),
+                        links=tuple(map(tuple, links or ())), local=() if links else LOCAL_LEVELS)
 
 
 def job_oracle(cfg_dict: dict, scenario: dict, n_grid: int, max_evals: int) -> dict:
@@ -201,20 +233,30 @@ def schedule_cells(loads_g) -> list[tuple[float, ...]]:
     return cells
 
 
-def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
-                     point_search: tuple[int, int] = (10, 50), row_search: tuple[int, int] = (5, 60),
-                     polish_passes: int = 2, polish_evals: int = 40) -> dict:
-    """Stage 1: (a) the oracle at every row's load and every half-way load between rows, polished by restarts
-    from the neighbouring loads' optima; (b) per row, the gains with the smallest worst ratio to those oracles
-    over the row's cell (``oracle.robust_gains``): the load estimate may be anywhere in the cell. Jobs in parallel; rows are independent. ``point_search`` and
-    ``row_search`` are (grid points per axis, Nelder-Mead evaluations) of the two searches.
-    Returns (the row results, frequency-major; the schedule as ``ScheduleConfig`` fields)."""
+OBJECTIVE_NOTES = {
+    "rms": "the gains inside the all-load stable set with the smallest worst RMS ratio to the rms-oracle over the "
+           "row's cell",
+    "max": "the gains inside the all-load stable set with the smallest worst MAX ratio to the max-oracle over the "
+           "row's cell",
+    "balanced": "the gains inside the all-load stable set with the smallest worst RMS ratio to the rms-oracle over "
+                "the row's cell among those whose MAX is at least 12 % below the fixed IRC design's at every load "
+                "of the cell",
+}
+
+
+def compute_points(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
+                   point_search: tuple[int, int] = (9, 40), polish_passes: int = 1,
+                   polish_evals: int = 30) -> dict:
+    """The oracles of every row's load and every half-way load between rows (rms and max, inside the all-load
+    stable set, by the fast path), polished by restarts from the neighbouring loads' optima, and the fixed IRC
+    design's RMS and MAX there. Keyed by (freq, load)."""
     fix = (base["stage"], base["controller"]["limits"], base["loop"], base["loop"]["compute_delay_samples"])
     cells = schedule_cells(loads_g)
     points = sorted({(f, g) for f in freqs_hz for c in cells for g in c})
-    pjobs = [(_key("point", *fix, f, g, *point_search), job_point_oracle, (base, f, g, *point_search))
+    pjobs = [(_key("point-v4", *fix, f, g, *point_search), job_point_oracle, (base, f, g, *point_search))
              for f, g in points]
-    pts = dict(zip(points, run_jobs(ex, state, pjobs, "schedule: oracle per load", quiet).values()))
+    pts = dict(zip(points, run_jobs(ex, state, pjobs, "schedule: oracles per load", quiet).values()))
+    pts = {k: dict(v) for k, v in pts.items()}
     # the RMS valley is narrow: an independent search at one load often misses the basin its neighbour found
     # (5 Hz: 0.00237 um at 187.5 g, 0.00286 at 200 g). Polish passes: each load restarts from the best of its
     # own and its neighbours' gains (+-2 loads), keeping whichever is better
@@ -223,74 +265,207 @@ def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_h
         for f in freqs_hz:
             col = [g for ff, g in points if ff == f]
             for i, g in enumerate(col):
-                seeds = [[pts[(f, h)]["kd"], pts[(f, h)]["kt"]] for h in col[max(0, i - 2):i + 3]]
-                pjobs.append((_key("polish", *fix, f, g, seeds, polish_evals), job_schedule_row,
-                              (base, f, [g], [1.0], seeds, 0, polish_evals)))
+                near = col[max(0, i - 2):i + 3]
+                sr = [[pts[(f, h)]["kd"], pts[(f, h)]["kt"]] for h in near]
+                sm = [[pts[(f, h)]["max_kd"], pts[(f, h)]["max_kt"]] for h in near]
+                pjobs.append((_key("polish-v4", *fix, f, g, sr, sm, polish_evals), job_point_polish,
+                              (base, f, g, sr, sm, polish_evals)))
                 order.append((f, g))
         res = run_jobs(ex, state, pjobs, f"schedule: polish {k + 1}/{polish_passes}", quiet).values()
         for key, r in zip(order, res):
-            if r["worst_ratio"] < pts[key]["rms_um"]:
-                pts[key] = {"kd": r["kd"], "kt": r["kt"], "rms_um": r["worst_ratio"]}
+            p = pts[key]
+            if r["rms_um"] < p["rms_um"]:
+                p.update(kd=r["kd"], kt=r["kt"], rms_um=r["rms_um"])
+            if r["max_um"] < p["max_um"]:
+                p.update(max_kd=r["max_kd"], max_kt=r["max_kt"], max_um=r["max_um"])
+    return pts
+
+
+def compute_rows(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, pts: dict, objective: str,
+                 quiet: bool, row_search: tuple[int, int] = (5, 50), smooth_passes: int = 2,
+                 smooth_evals: int = 25) -> tuple[list[dict], dict]:
+    """Per (row, scan frequency), the gains that minimise ``objective`` over the row's cell
+    (``oracle.robust_gains``): the load estimate may be anywhere in the cell. Then ``smooth_passes`` passes in
+    which every row is searched again (from its gains, its neighbours' and their midpoints) with the two
+    half-way loads to its neighbours added to its worst case, at the midpoint of its gains and the neighbour's
+    of the previous pass: what the schedule interpolates there. Returns (the row results, frequency-major; the
+    schedule as ``ScheduleConfig`` fields)."""
+    from mrairc_rt.study.oracle import OBJECTIVES  # noqa: PLC0415
+
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    fix = (base["stage"], base["controller"]["limits"], base["loop"], base["loop"]["compute_delay_samples"])
+    cells = schedule_cells(loads_g)
+    L = [float(x) for x in loads_g]
+    n_f, n_l = len(freqs_hz), len(L)
+
+    def refs(f, cell):
+        return ([pts[(f, g)]["rms_um"] for g in cell], [pts[(f, g)]["max_um"] for g in cell],
+                [pts[(f, g)]["irc_max_um"] for g in cell])
+
     rjobs = []
     for f in freqs_hz:
         for i, cell in enumerate(cells):
-            near = {g for c in cells[max(0, i - 1):i + 2] for g in c}
-            seeds = [[pts[(f, g)]["kd"], pts[(f, g)]["kt"]] for g in sorted(near)]
-            ora = [pts[(f, g)]["rms_um"] for g in cell]
-            rjobs.append((_key("row", *fix, f, cell, ora, seeds, *row_search), job_schedule_row,
-                          (base, f, list(cell), ora, seeds, *row_search)))
-    rows = list(run_jobs(ex, state, rjobs, "schedule: robust rows", quiet).values())
-    n_f, n_l = len(freqs_hz), len(loads_g)
+            near = sorted({g for c in cells[max(0, i - 1):i + 2] for g in c})
+            seeds = [[pts[(f, g)]["kd"], pts[(f, g)]["kt"]] for g in near]
+            if objective != "rms":
+                seeds += [[pts[(f, g)]["max_kd"], pts[(f, g)]["max_kt"]] for g in near]
+            ora, oma, ima = refs(f, cell)
+            rjobs.append((_key("row-v4", *fix, f, cell, objective, ora, oma, ima, seeds, *row_search),
+                          job_schedule_row, (base, f, list(cell), ora, seeds, *row_search, objective, oma, ima)))
+    rows = list(run_jobs(ex, state, rjobs, f"schedule: {objective} rows", quiet).values())
+    for k in range(smooth_passes):
+        sjobs = []
+        for j, f in enumerate(freqs_hz):
+            for i, cell in enumerate(cells):
+                me = rows[j * n_l + i]
+                links, seeds = [], [[me["kd"], me["kt"]]]
+                for nb in (i - 1, i + 1):
+                    if 0 <= nb < n_l:
+                        o = rows[j * n_l + nb]
+                        h = 0.5 * (L[i] + L[nb])
+                        p = pts[(f, h)]
+                        links.append([h, o["kd"], o["kt"], p["rms_um"], p["max_um"], p["irc_max_um"]])
+                        seeds += [[o["kd"], o["kt"]], [0.5 * (me["kd"] + o["kd"]), 0.5 * (me["kt"] + o["kt"])]]
+                ora, oma, ima = refs(f, cell)
+                sjobs.append((_key("smooth-v2", *fix, f, cell, objective, ora, oma, ima, seeds, links, smooth_evals),
+                              job_schedule_row, (base, f, list(cell), ora, seeds, 0, smooth_evals, objective, oma,
+                                                 ima, links)))
+        rows = list(run_jobs(ex, state, sjobs, f"schedule: smooth {k + 1}/{smooth_passes}", quiet).values())
     at = lambda i, j: rows[j * n_l + i]  # noqa: E731
-    return rows, {"loads_g": [float(x) for x in loads_g], "freqs_hz": [float(x) for x in freqs_hz],
-            "kd": [[at(i, j)["kd"] for j in range(n_f)] for i in range(n_l)],
-            "kt": [[at(i, j)["kt"] for j in range(n_f)] for i in range(n_l)],
-            "worst_ratio": [[at(i, j)["worst_ratio"] for j in range(n_f)] for i in range(n_l)],
-            "note": "mrairc-rt tune: per row, the gains inside the all-load stable set with the smallest worst "
-                    "RMS ratio to the oracle over the row's cell (its load and the loads half-way to its "
-                    "neighbours), 2 um raster, 10 um offset"}
+    return rows, {"loads_g": L, "freqs_hz": [float(x) for x in freqs_hz],
+                  "kd": [[at(i, j)["kd"] for j in range(n_f)] for i in range(n_l)],
+                  "kt": [[at(i, j)["kt"] for j in range(n_f)] for i in range(n_l)],
+                  "worst_ratio": [[at(i, j)["worst_ratio"] for j in range(n_f)] for i in range(n_l)],
+                  "note": f"mrairc-rt tune --objective {objective}: per row, {OBJECTIVE_NOTES[objective]} (its "
+                          "load and the loads half-way to its neighbours, where the interpolated gains count "
+                          "too), 2 um raster, 10 um offset; worst_ratio = the worst RMS ratio to the rms-oracle "
+                          "over the cell"}
 
 
-def write_schedule(path: Path, schedule: dict) -> None:
+def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
+                     point_search: tuple[int, int] = (9, 40), row_search: tuple[int, int] = (5, 50),
+                     polish_passes: int = 1, polish_evals: int = 30, objective: str = "balanced",
+                     smooth_passes: int = 2, smooth_evals: int = 25) -> tuple:
+    """Stage 1: the oracles per load (``compute_points``), then the rows (``compute_rows``) for ``objective``.
+    Jobs in parallel; rows are independent. ``point_search`` and ``row_search`` are (grid points per axis,
+    Nelder-Mead evaluations) of the two searches. Returns (the row results, frequency-major; the schedule)."""
+    pts = compute_points(ex, state, base, loads_g, freqs_hz, quiet, point_search, polish_passes, polish_evals)
+    return compute_rows(ex, state, base, loads_g, freqs_hz, pts, objective, quiet, row_search, smooth_passes,
+                        smooth_evals)
+
+
+def schedule_smoothness(cfg: Config, schedule: dict, pts: dict, rows: list[dict], objective: str) -> dict:
+    """How well a schedule interpolates: per scan frequency the largest jump of kd and kt between neighbouring
+    rows, and at every half-way load between two rows (an edge of both cells) whether the gains the schedule
+    interpolates there are stable for that load and inside the all-load stable set, and whether their
+    objective there is within the cell's tolerance: no worse than the larger of the two rows' worst scores
+    over their cells. Fast path only."""
+    from mrairc_rt.control.laws.mmst import GainSchedule  # noqa: PLC0415
+    from mrairc_rt.study.oracle import CellEvaluator, Refs, balanced_cap, score  # noqa: PLC0415
+    from mrairc_rt.study.sim import Scenario  # noqa: PLC0415
+    from mrairc_rt.study.fastsim import built_for  # noqa: PLC0415
+
+    safe = built_for(cfg).limits.safe
+    sch = GainSchedule(schedule["loads_g"], schedule["freqs_hz"], schedule["kd"], schedule["kt"])
+    L, F = schedule["loads_g"], schedule["freqs_hz"]
+    n_l = len(L)
+    out = {"objective": objective, "per_freq": []}
+    for j, f in enumerate(F):
+        kd = np.array([r[j] for r in schedule["kd"]])
+        kt = np.array([r[j] for r in schedule["kt"]])
+        jd, jt = np.abs(np.diff(kd)), np.abs(np.diff(kt))
+        rd, rt = jd / np.minimum(kd[:-1], kd[1:]), jt / np.minimum(kt[:-1], kt[1:])
+        ev = None
+        checks = []
+        for i in range(n_l - 1):
+            h = 0.5 * (L[i] + L[i + 1])
+            a, b = sch.lookup(h, f)
+            if ev is None or ev.loads != (h,):
+                ev = CellEvaluator(cfg, Scenario(controller="irc", load_g=h, freq_hz=f), (h,))
+            stable = bool(ev.feasible([a], [b])[0])
+            p = pts[(f, h)]
+            refs = Refs((p["rms_um"],), (p["max_um"],),
+                        balanced_cap((p["irc_max_um"],)) if objective == "balanced" else (math.inf,))
+            r, m = ev.metrics([a], [b])
+            sc = float(score(objective, r, m, refs)[0])
+            tol = max(rows[j * n_l + i]["cell_score"], rows[j * n_l + i + 1]["cell_score"])
+            checks.append({"load_g": h, "kd": a, "kt": b, "stable": stable, "in_safe_set": safe.contains(a, b),
+                           "score": sc, "tolerance": tol, "within": bool(sc <= tol * (1 + 1e-9)),
+                           "rms_ratio": float(r[0, 0] / p["rms_um"]), "max_ratio": float(m[0, 0] / p["max_um"])})
+        out["per_freq"].append({
+            "freq_hz": f, "max_kd_jump": float(jd.max()), "max_kd_jump_rel": float(rd.max()),
+            "max_kd_jump_at_g": [L[int(np.argmax(rd))], L[int(np.argmax(rd)) + 1]],
+            "max_kt_jump": float(jt.max()), "max_kt_jump_rel": float(rt.max()),
+            "max_kt_jump_at_g": [L[int(np.argmax(rt))], L[int(np.argmax(rt)) + 1]],
+            "halfway_stable": sum(c["stable"] for c in checks), "halfway_in_safe_set": sum(c["in_safe_set"] for c in checks),
+            "halfway_within_tolerance": sum(c["within"] for c in checks), "halfway": len(checks),
+            "worst_excess": max(c["score"] / c["tolerance"] for c in checks), "checks": checks})
+    return out
+
+
+def write_schedule(path: Path, schedule: dict, objective: str = "balanced") -> None:
     """The schedule as a config overlay (``controller.mmst.schedule``): loadable on its own or as
     ``controller.mmst.schedule_file``."""
     sch = {k: ([[round(v, 6) for v in r] for r in val] if k in ("kd", "kt", "worst_ratio") else val)
            for k, val in schedule.items()}
     head = ("# Gain schedule of the MMST law (controller.adaptation.law: mmst), written by\n"
-            "# `mrairc-rt tune --schedule compute --schedule-out`: per load row and scan frequency, the fixed gains\n"
-            "# inside the gain set stable for every load 0-1500 g with the smallest worst RMS ratio to the oracle\n"
-            "# over the row's cell (its load and the loads half-way to its neighbours). A valid config on its own.\n")
+            f"# `mrairc-rt tune --schedule compute --objective {objective} --schedule-out`: per load row and scan\n"
+            f"# frequency, {OBJECTIVE_NOTES[objective]}\n"
+            "# (its load and the loads half-way to its neighbours). A valid config on its own.\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(head + yaml.safe_dump({"controller": {"mmst": {"schedule": sch}}}, sort_keys=False,
                                           default_flow_style=None, width=200))
+
+
+DEFAULT_OUT = Path("out") / "tuned.yaml"
 
 
 def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: str | None = None,
          workers: int = 2, state_path: Path | None = None, quiet: bool = False, oracle_grid: int = 8,
          oracle_evals: int = 40, candidates: dict | None = None, loads_g: tuple[float, ...] | None = None,
          freqs_hz: tuple[float, ...] = FREQS_HZ, schedule_mode: str = "reuse", grid=PAPER_GRID,
-         schedule_out: Path | None = None) -> dict:
-    """Stage 1 (``schedule_mode="compute"``) recomputes the gain schedule (also written to ``schedule_out`` if
-    given), ``"reuse"`` takes the configured one (configs/schedule.yaml); stage 2 always runs."""
+         schedule_out: Path | None = None, objective: str = "balanced", schedule_only: bool = False) -> dict:
+    """Stage 1 (``schedule_mode="compute"``) recomputes the gain schedule for ``objective`` (also written to
+    ``schedule_out`` if given), ``"reuse"`` takes the configured one (configs/schedule.yaml); stage 2 runs
+    unless ``schedule_only``."""
+    from mrairc_rt.study.oracle import OBJECTIVES  # noqa: PLC0415
+
     if schedule_mode not in ("reuse", "compute"):
         raise ValueError(f"schedule_mode must be 'reuse' or 'compute', got {schedule_mode!r}")
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    if schedule_only and schedule_mode != "compute":
+        raise ValueError("schedule_only needs schedule_mode='compute'")
     t0 = time.perf_counter()
     candidates = candidates or CANDIDATES
     base = cfg.model_dump(mode="json")
     loads_g = tuple(loads_g or SCHEDULE_LOADS_G)
-    state = State(state_path or out.with_suffix(out.suffix + ".state.jsonl"))
+    state_path = state_path or out.with_suffix(out.suffix + ".state.jsonl")
+    state_path.parent.mkdir(parents=True, exist_ok=True)
+    state = State(state_path)
     ex, close = make_executor(scheduler, workers)
+    smooth, t_stage1 = None, None
     try:
         if schedule_mode == "reuse":
             from mrairc_rt.wiring import load_schedule  # noqa: PLC0415
 
             schedule = load_schedule(cfg).model_dump(mode="json")
         else:
-            _, schedule = compute_schedule(ex, state, base, loads_g, freqs_hz, quiet)
+            pts = compute_points(ex, state, base, loads_g, freqs_hz, quiet)
+            rows, schedule = compute_rows(ex, state, base, loads_g, freqs_hz, pts, objective, quiet)
+            t_stage1 = time.perf_counter() - t0
             if schedule_out is not None:
-                write_schedule(schedule_out, schedule)
+                write_schedule(schedule_out, schedule, objective)
+            smooth = schedule_smoothness(cfg, schedule, pts, rows, objective)
+            if schedule_only:
+                return {"out": None, "schedule_out": None if schedule_out is None else str(schedule_out),
+                        "objective": objective, "schedule": schedule, "rows": rows, "smoothness": smooth,
+                        "stage1_wall_s": t_stage1, "wall_s": time.perf_counter() - t0,
+                        "scheduler": scheduler or f"local processes x{workers}"}
         # stage 2: oracle per scenario, then the candidates
         scen = scenario_set(n_random, seed, grid=grid)
-        ojobs = [(_key("oracle", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
+        ojobs = [(_key("oracle-v2", base["stage"], base["loop"], s, oracle_grid, oracle_evals), job_oracle,
                   (base, s, oracle_grid, oracle_evals)) for s in scen]
         oracles = list(run_jobs(ex, state, ojobs, "oracle per scenario", quiet).values())
         names = list(candidates)
@@ -326,6 +501,7 @@ def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: s
     header = (f"# Written by `mrairc-rt tune` (seed {seed}, {n} scenarios: the paper's grid + {n_random} random "
               f"envelope scenarios).\n# Worst RMS ratio to the oracle {best['worst_ratio']:.3f} "
               f"(paper grid {best['worst_grid_ratio']:.3f}), stable in every scenario: {best['stable_all']}.\n")
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(header + yaml.safe_dump(doc, sort_keys=False))
     per_scenario = [{**s, "oracle_rms_um": o["rms_um"], "rms_um": r["rms_um"], "stable": r["stable"],
                      "ratio": (r["rms_um"] / o["rms_um"]) if r["stable"] else math.inf,
@@ -333,22 +509,46 @@ def tune(cfg: Config, out: Path, n_random: int = 40, seed: int = 0, scheduler: s
                     for s, o, r in zip(scen, oracles, res[best_i * n:(best_i + 1) * n])]
     return {"out": str(out), "scenarios": n, "candidates": len(combos), "best": best, "table": table,
             "schedule": schedule, "per_scenario": per_scenario, "wall_s": time.perf_counter() - t0,
+            "stage1_wall_s": t_stage1, "smoothness": smooth, "objective": objective,
             "scheduler": scheduler or f"local processes x{workers}", "seed": seed}
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--out", default="configs/tuned.yaml", help="YAML config written (the daemon loads it)")
-    p.add_argument("--scenarios", type=int, default=40, help="random envelope scenarios beside the paper grid")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786)")
-    p.add_argument("--workers", type=int, default=2, help="local worker processes")
-    p.add_argument("--state", default=None, help="resume file (default OUT.state.jsonl)")
+    from mrairc_rt.study.oracle import OBJECTIVES  # noqa: PLC0415
+
+    p.add_argument("--out", default=str(DEFAULT_OUT),
+                   help="YAML config written (the daemon loads it); default %(default)s, relative to the current "
+                        "directory (configs/tuned.yaml in a checkout is the committed one: overwrite it on purpose)")
+    p.add_argument("--scenarios", type=int, default=40,
+                   help="random envelope scenarios beside the paper grid (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="(default %(default)s)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); default: local "
+                                                     "processes")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes (default %(default)s)")
+    p.add_argument("--state", default=None, help="resume file (default OUT.state.jsonl, beside --out)")
     p.add_argument("--schedule", choices=("reuse", "compute"), default="reuse",
-                   help="reuse the configured gain schedule (default) or recompute it (stage 1, about 1 h on 2 cores)")
+                   help="reuse the configured gain schedule or recompute it (stage 1: minutes on 2 cores, by the "
+                        "fast path); default %(default)s")
+    p.add_argument("--objective", choices=OBJECTIVES, default="balanced",
+                   help="with --schedule compute: what each row minimises over its cell: rms, max, or balanced = "
+                        "the RMS with MAX at least 12 %% below IRC's (docs/method.md); default %(default)s")
     p.add_argument("--schedule-out", default=None,
                    help="with --schedule compute: also write the schedule alone (e.g. configs/schedule.yaml)")
+    p.add_argument("--schedule-only", action="store_true",
+                   help="with --schedule compute: stop after stage 1 (write --schedule-out, print its smoothness)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
+
+
+def _smooth_lines(sm: dict) -> list[str]:
+    lines = [f"schedule ({sm['objective']}) smoothness per scan frequency:"]
+    for r in sm["per_freq"]:
+        lines.append(f"  {r['freq_hz']:g} Hz: largest jump kd {r['max_kd_jump']:.0f} ({100 * r['max_kd_jump_rel']:.0f} %, "
+                     f"{r['max_kd_jump_at_g'][0]:g}-{r['max_kd_jump_at_g'][1]:g} g), kt {r['max_kt_jump']:.1f} "
+                     f"({100 * r['max_kt_jump_rel']:.0f} %); half-way gains stable {r['halfway_stable']}/{r['halfway']}, "
+                     f"in the all-load set {r['halfway_in_safe_set']}/{r['halfway']}, within the cells' tolerance "
+                     f"{r['halfway_within_tolerance']}/{r['halfway']} (worst {r['worst_excess']:.3f}x)")
+    return lines
 
 
 def main(args) -> int:
@@ -356,22 +556,38 @@ def main(args) -> int:
 
     if args.scenarios < 0 or args.workers < 1:
         raise ValueError("--scenarios must be >= 0 and --workers >= 1")
-    if args.schedule_out and args.schedule != "compute":
-        raise ValueError("--schedule-out needs --schedule compute")
+    if args.schedule != "compute" and (args.schedule_out or args.schedule_only):
+        raise ValueError("--schedule-out and --schedule-only need --schedule compute")
     cfg = load_config(args.config)
     out = Path(args.out)
     res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
                state_path=Path(args.state) if args.state else None, quiet=args.quiet,
-               schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None)
-    summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "scheduler", "seed")}
+               schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None,
+               objective=args.objective, schedule_only=args.schedule_only)
+    if args.schedule_only:
+        if args.json:
+            from mrairc_rt.argtypes import _json
+
+            print(_json({k: res[k] for k in ("schedule_out", "objective", "stage1_wall_s", "wall_s", "scheduler",
+                                             "smoothness", "rows")}))
+        else:
+            print(f"schedule ({res['objective']}) in {res['stage1_wall_s']:.0f} s on {res['scheduler']}"
+                  + (f", wrote {res['schedule_out']}" if res["schedule_out"] else " (not written: no --schedule-out)"))
+            print("\n".join(_smooth_lines(res["smoothness"])))
+        return 0
+    summary = {k: res[k] for k in ("out", "scenarios", "candidates", "best", "wall_s", "stage1_wall_s", "scheduler",
+                                   "seed")}
     if args.json:
         from mrairc_rt.argtypes import _json
 
-        print(_json({**summary, "table": res["table"], "per_scenario": res["per_scenario"]}))
+        print(_json({**summary, "table": res["table"], "per_scenario": res["per_scenario"],
+                     "smoothness": res["smoothness"]}))
     else:
         b = res["best"]
         print(f"wrote {out}: {summary['scenarios']} scenarios x {summary['candidates']} candidates in "
               f"{summary['wall_s']:.0f} s on {summary['scheduler']}")
         print(f"best {b['params']}: worst ratio to oracle {b['worst_ratio']:.3f} (paper grid "
               f"{b['worst_grid_ratio']:.3f}), median {b['median_ratio']:.3f}, stable everywhere: {b['stable_all']}")
+        if res["smoothness"]:
+            print("\n".join(_smooth_lines(res["smoothness"])))
     return 0

@@ -1,6 +1,6 @@
 """The tuner on a tiny scenario set with local processes: output loads as a config, an interrupted/finished run
 resumes without recomputing, the scenario draw is deterministic for a seed, and the gain schedule's rows
-minimise the worst ratio to the oracle over their cells. (The same code path on a Dask
+minimise their objective (rms, max, balanced) over their cells, re-measured by plain simulation. (The same code path on a Dask
 cluster: tests/integration/test_tune_dask.py.)"""
 
 import json
@@ -11,8 +11,9 @@ import pytest
 from mrairc_rt.wiring import build
 from mrairc_rt.config import load_config
 from mrairc_rt.study.sim import Scenario, simulate
-from mrairc_rt.study.tune import (State, compute_schedule, job_point_oracle, make_executor, scenario_set, schedule_cells,
-                            tune, write_schedule)
+from mrairc_rt.study.oracle import OBJECTIVES
+from mrairc_rt.study.tune import (State, compute_points, compute_rows, job_point_oracle, make_executor, scenario_set,
+                                  schedule_cells, tune, write_schedule)
 
 TINY = dict(n_random=1, seed=3, workers=2, quiet=True, oracle_grid=3, oracle_evals=3,
             candidates={"tau_s": (0.1, 0.4), "gain_slew_s": (0.02,), "hysteresis": (0.1,)},
@@ -77,42 +78,129 @@ def test_schedule_cells_reach_half_way_to_the_neighbouring_rows():
     assert schedule_cells((300.0,)) == [(300.0,)]
 
 
-def test_schedule_rows_minimise_the_worst_ratio_over_their_cell(tmp_path):
+@pytest.fixture(scope="module")
+def small_schedule(tmp_path_factory):
     cfg = load_config()
     base = cfg.model_dump(mode="json")
     ex, close = make_executor(None, 2)
-    state = State(tmp_path / "s.jsonl")
+    state = State(tmp_path_factory.mktemp("sched") / "s.jsonl")
     try:
-        rows, sch = compute_schedule(ex, state, base, (0.0, 200.0), (20.0,), True, point_search=(3, 5),
-                                     row_search=(2, 5), polish_evals=5)
+        pts = compute_points(ex, state, base, (0.0, 200.0), (20.0,), True, point_search=(3, 5), polish_evals=5)
+        rows = {obj: compute_rows(ex, state, base, (0.0, 200.0), (20.0,), pts, obj, True, row_search=(2, 5),
+                                  smooth_passes=0) for obj in OBJECTIVES}
+        rows["smoothed"] = compute_rows(ex, state, base, (0.0, 200.0), (20.0,), pts, "balanced", True,
+                                        row_search=(2, 5), smooth_passes=1, smooth_evals=5)
     finally:
         close()
         state.close()
+    return cfg, base, pts, rows
+
+
+def _irc_sim(cfg, g, kd, kt):
+    s = simulate(cfg, Scenario(controller="irc", load_g=g, freq_hz=20.0, kd0=kd, kt0=kt))[0]
+    return s["rms_um"], s["max_um"]
+
+
+def _score(obj, cfg, cell, kd, kt, pts, extra=()):
+    """The row objective re-measured by plain (per-tick) simulation of IRC at these gains over the cell's loads,
+    plus ``extra`` columns (load, kd, kt) run at their own gains (the interpolated gains half-way to a
+    neighbour): the worst RMS ratio, the worst MAX ratio, or for balanced the worst RMS ratio + 100 x the worst
+    relative excess (x 100) of MAX over 0.88 x IRC's MAX."""
+    cols = [(g, kd, kt) for g in cell] + list(extra)
+    m = [_irc_sim(cfg, *c) for c in cols]
+    r = max(a / pts[(20.0, g)]["rms_um"] for (g, _, _), (a, _) in zip(cols, m))
+    if obj == "rms":
+        return r
+    if obj == "max":
+        return max(b / pts[(20.0, g)]["max_um"] for (g, _, _), (_, b) in zip(cols, m))
+    over = max(b / (0.88 * pts[(20.0, g)]["irc_max_um"]) for (g, _, _), (_, b) in zip(cols, m)) - 1.0
+    return r + 100.0 * max(over, 0.0)
+
+
+def test_point_oracles_are_the_polished_optima_and_irc_is_measured(small_schedule):
+    cfg, base, pts, _ = small_schedule
+    for g in (0.0, 200.0):
+        first = job_point_oracle(base, 20.0, g, 3, 5)
+        p = pts[(20.0, g)]
+        # the polish passes only ever improve on the first search
+        assert p["rms_um"] <= first["rms_um"] + 1e-12 and p["max_um"] <= first["max_um"] + 1e-12
+        # each oracle's value is what plain simulation measures at its gains
+        assert _irc_sim(cfg, g, p["kd"], p["kt"])[0] == pytest.approx(p["rms_um"], rel=1e-9)
+        assert _irc_sim(cfg, g, p["max_kd"], p["max_kt"])[1] == pytest.approx(p["max_um"], rel=1e-9)
+        b = build(cfg).design
+        assert (p["irc_rms_um"], p["irc_max_um"]) == pytest.approx(_irc_sim(cfg, g, b.kd, b.kt), rel=1e-9)
+
+
+@pytest.mark.parametrize("obj", OBJECTIVES)
+def test_schedule_rows_minimise_their_objective_over_their_cell(small_schedule, obj):
+    cfg, _, pts, rows_by = small_schedule
+    rows, sch = rows_by[obj]
     safe = build(cfg).limits.safe
-    pts = {0.0: job_point_oracle(base, 20.0, 0.0, 3, 5), 200.0: job_point_oracle(base, 20.0, 200.0, 3, 5)}
-
-    def rms(g, kd, kt):
-        return simulate(cfg, Scenario(controller="irc", load_g=g, freq_hz=20.0, kd0=kd, kt0=kt))[0]["rms_um"]
-
     for i, cell in enumerate(schedule_cells((0.0, 200.0))):
         row = rows[i]
-        assert row["loads_g"] == list(cell)
+        assert row["loads_g"] == list(cell) and row["objective"] == obj
         kd, kt = sch["kd"][i][0], sch["kt"][i][0]
         assert safe.contains(kd, kt)
-        # each load's oracle: the polish passes only ever improve on the first search
-        for g, o in zip(cell, row["oracle_rms_um"]):
-            if g in pts:
-                assert o <= pts[g]["rms_um"] + 1e-12
-        # the reported worst ratio, re-measured by plain simulation of IRC at the row's gains
-        worst = max(rms(g, kd, kt) / o for g, o in zip(cell, row["oracle_rms_um"]))
+        # the reported worst RMS ratio and the objective, re-measured by plain simulation at the row's gains
+        worst = max(_irc_sim(cfg, g, kd, kt)[0] / o for g, o in zip(cell, row["oracle_rms_um"]))
         assert sch["worst_ratio"][i][0] == pytest.approx(worst, rel=1e-9)
+        got = _score(obj, cfg, cell, kd, kt, pts)
+        assert row["cell_score"] == pytest.approx(got, rel=1e-9)
         # started from the best of its seeds (the polished optima of the cell's and the neighbouring loads), the
         # row search ends no worse than any of them
-        assert len(row["seeds"]) == 3
+        assert len(row["seeds"]) == (3 if obj == "rms" else 6)
         for kd_s, kt_s in row["seeds"]:
             if safe.contains(kd_s, kt_s):
-                assert worst <= max(rms(g, kd_s, kt_s) / o for g, o in zip(cell, row["oracle_rms_um"])) + 1e-12
+                assert got <= _score(obj, cfg, cell, kd_s, kt_s, pts) + 1e-12
+
+
+def test_smoothing_pass_counts_the_interpolated_gains_half_way_to_each_neighbour(small_schedule):
+    cfg, _, pts, rows_by = small_schedule
+    first, _ = rows_by["balanced"]
+    rows, sch = rows_by["smoothed"]
+    h = 100.0  # half-way between the rows 0 g and 200 g: the edge of both cells
+    for i, nb in ((0, 1), (1, 0)):
+        row = rows[i]
+        (link,) = row["links"]
+        # the neighbour's gains are those of the previous pass; the link runs the midpoint at the half-way load
+        assert link["load_g"] == h and (link["kd_nb"], link["kt_nb"]) == (first[nb]["kd"], first[nb]["kt"])
+        mid = (0.5 * (row["kd"] + link["kd_nb"]), 0.5 * (row["kt"] + link["kt_nb"]))
+        assert (link["rms_um"], link["max_um"]) == pytest.approx(_irc_sim(cfg, h, *mid), rel=1e-9)
+        # the row's score is the worst of its cell and the link, re-measured by plain simulation
+        def linked(kd, kt):
+            mid = (h, 0.5 * (kd + link["kd_nb"]), 0.5 * (kt + link["kt_nb"]))
+            return _score("balanced", cfg, row["loads_g"], kd, kt, pts, extra=[mid])
+        got = linked(row["kd"], row["kt"])
+        assert row["score"] == pytest.approx(got, rel=1e-9)
+        # and no worse than the gains it started from (its first-pass gains among them)
+        assert [first[i]["kd"], first[i]["kt"]] in row["seeds"]
+        assert got <= linked(first[i]["kd"], first[i]["kt"]) + 1e-12
+    assert sch["kd"][0][0] == rows[0]["kd"] and sch["kt"][1][0] == rows[1]["kt"]
+
+
+def test_written_schedule_loads_as_a_config(small_schedule, tmp_path):
+    _, _, _, rows_by = small_schedule
+    _, sch = rows_by["balanced"]
     out = tmp_path / "schedule.yaml"
-    write_schedule(out, sch)
+    write_schedule(out, sch, "balanced")
     m = load_config(out).controller.mmst.load_schedule()
     assert m.loads_g == (0.0, 200.0) and m.kd[1][0] == pytest.approx(sch["kd"][1][0], rel=1e-5)
+    assert "balanced" in m.note
+
+
+def test_cli_defaults_are_not_tracked_files_and_help_shows_them(capsys):
+    import subprocess
+
+    from mrairc_rt.cli import build_parser, main
+
+    args = build_parser().parse_args(["tune"])
+    repo = Path(__file__).resolve().parents[3]
+    tracked = subprocess.run(["git", "-C", str(repo), "ls-files"], capture_output=True, text=True).stdout.split()
+    assert args.out not in tracked and not args.out.startswith("configs")
+    assert args.state is None  # default: beside --out
+    assert args.objective == "balanced"
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default out/tuned.yaml" in text and "default OUT.state.jsonl" in text
+    assert "default balanced" in text and "default reuse" in text and "(default 40)" in text
