@@ -297,18 +297,81 @@ def _plot_fig9(mpl, res: dict, path: Path) -> Path:
     return _save(fig, path, rect=(0.0, 0.0, 1.0, 0.945))
 
 
+# ---- per-cell MAX/RMS fronts of fixed gains ------------------------------------------------------------------
+def _plot_fronts(mpl, res: dict, path: Path) -> Path:
+    """Per grid cell, the Pareto front (MAX vs RMS) of fixed gains inside the all-load stable set, with the
+    points of IRC, the default MRAIRC (balanced schedule), the rms and max schedules, the oracles, and at
+    10 Hz / 1000 g the paper's reported MRAIRC point."""
+    from mrairc_rt.study.reproduce import PAPER_POINT  # noqa: PLC0415
+
+    _, canvas_cls, figure_cls, _ = mpl
+    cell = {(float(r["freq_hz"]), float(r["load_g"]), r["controller"]): r for r in res["grid"]}
+    ora = {(float(o["freq_hz"]), float(o["load_g"])): o for o in res["oracle"]}
+    freqs = sorted({k[0] for k in ora})
+    loads = sorted({k[1] for k in ora})
+    fig = figure_cls(figsize=(15.0, 8.5), dpi=DPI)
+    canvas_cls(fig)
+    axes = fig.subplots(len(freqs), len(loads), squeeze=False)
+    marks = [("irc", "IRC", "o", COLORS["irc"]), ("mrairc", "MRAIRC (balanced schedule, default)", "*", COLORS["mrairc"]),
+             ("rms", "MRAIRC, rms schedule", "^", "tab:orange"), ("max", "MRAIRC, max schedule", "v", "tab:green"),
+             ("rms-oracle", "rms-oracle (any stable gains)", "D", "black"),
+             ("max-oracle", "max-oracle (any stable gains)", "s", "0.45")]
+    for i, f in enumerate(freqs):
+        for j, g in enumerate(loads):
+            a = axes[i, j]
+            o = ora[(f, g)]
+            fr = sorted(o.get("front", []), key=lambda p: p["max_um"])
+            if fr:
+                a.step([p["max_um"] for p in fr], [p["rms_um"] for p in fr], where="post", color="0.3", lw=1.2,
+                       label="fixed-gain front (all-load stable set)")
+                a.plot([p["max_um"] for p in fr], [p["rms_um"] for p in fr], ".", color="0.3", ms=3)
+            pts = {"irc": cell.get((f, g, "irc")), "mrairc": cell.get((f, g, "mrairc")),
+                   "rms": o.get("schedules", {}).get("rms"), "max": o.get("schedules", {}).get("max"),
+                   "rms-oracle": o, "max-oracle": o.get("max_oracle")}
+            for key, lab, mk, col in marks:
+                v = pts.get(key)
+                if v and _finite(v.get("max_um")) and _finite(v.get("rms_um")) and v.get("stable", True):
+                    a.plot([v["max_um"]], [v["rms_um"]], mk, color=col, ms=9 if mk == "*" else 6, mec="k", mew=0.5,
+                           label=lab, zorder=5)
+            if (f, g) == PAPER_POINT[:2]:
+                a.plot([PAPER_POINT[2]], [PAPER_POINT[3]], "X", color="tab:purple", ms=9, mec="k", mew=0.5,
+                       label="paper's MRAIRC (simulation, Fig. 7)", zorder=6)
+            a.set_xscale("log")
+            a.set_yscale("log")
+            a.grid(True, which="both", alpha=0.25)
+            a.tick_params(labelsize=7)
+            a.set_title(f"{f:g} Hz / {g:g} g", fontsize=9)
+            if i == len(freqs) - 1:
+                a.set_xlabel("MAX (um)", fontsize=8)
+            if j == 0:
+                a.set_ylabel("RMS (um)", fontsize=8)
+    entries: dict = {}
+    for a in axes.ravel():
+        for h, lab in zip(*a.get_legend_handles_labels()):
+            entries.setdefault(lab, h)
+    fig.legend(list(entries.values()), list(entries), loc="upper center", ncol=4, fontsize=8, frameon=False,
+               bbox_to_anchor=(0.5, 0.985))
+    fig.suptitle("Peak (MAX) vs RMS error of every fixed gain pair inside the all-load stable set, per cell",
+                 y=0.935, fontsize=11)
+    return _save(fig, path, rect=(0.0, 0.0, 1.0, 0.92))
+
+
 def write_plots(cfg: Config, res: dict, out_dir) -> list[Path]:
     """Write bode_presets.png, fig6_convergence.png, fig7_raster_1000g.png and fig9_grid.png into
-    ``out_dir`` (created if needed); returns their paths. ``res`` is a ``reproduce()`` result."""
+    ``out_dir`` (created if needed), and with the oracles of ``reproduce --oracle`` (their fronts)
+    fig9_fronts.png; returns their paths. ``res`` is a ``reproduce()`` result."""
     mpl = _matplotlib()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return [
+    paths = [
         _plot_bode(mpl, cfg, out / "bode_presets.png"),
         _plot_fig6(mpl, cfg, res, out / "fig6_convergence.png"),
         _plot_fig7(mpl, cfg, out / "fig7_raster_1000g.png"),
         _plot_fig9(mpl, res, out / "fig9_grid.png"),
     ]
+    if any(o.get("front") for o in res.get("oracle") or []):
+        paths.append(_plot_fronts(mpl, res, out / "fig9_fronts.png"))
+    return paths
 
 
 __all__ = ["write_plots"]

@@ -1,8 +1,13 @@
 """The paper's results in simulation: Fig. 9's grid, Fig. 6's convergence check, Fig. 7's 10 Hz / 1000 g case,
-printed beside the paper's numbers and written as Markdown into docs/results.md. Offline code."""
+printed beside the paper's numbers as Markdown (written to a file only when asked: ``--out FILE``, or
+``--write-docs`` for docs/results.md of a source checkout). Offline code.
+
+The fixed-gain IRC cells and every oracle (``--oracle``) are evaluated by the fast path (``fastsim``: exact,
+the loop as an LTI system); the adaptive laws by the per-tick simulation."""
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from pathlib import Path
@@ -26,7 +31,21 @@ PAPER_EXP = {
     "20 Hz, 1000 g, IRC": "RMS 0.211, MAX 0.368",
     "20 Hz, 1000 g, MRAIRC": "RMS 0.097, MAX 0.176",
 }
-DOCS_RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results.md"
+#: the paper's reported MRAIRC point at 10 Hz / 1000 g (simulation, Fig. 7): MAX, RMS (um)
+PAPER_POINT = (10.0, 1000.0, 0.048, 0.015)
+#: the schedules beside the default one (configs/): their MMST runs are reported with --oracle
+SCHEDULE_VARIANTS = {"rms": "schedule-rms.yaml", "max": "schedule-max.yaml"}
+
+
+def checkout_results() -> Path:
+    """docs/results.md of the source checkout this package runs from. Raises when the package is installed
+    (a wheel: there is no checkout, and site-packages is no place for it)."""
+    root = Path(__file__).resolve().parents[2]
+    if not ((root / "pyproject.toml").is_file() and (root / "docs" / "method.md").is_file()
+            and (root / "mrairc_rt" / "study" / "reproduce.py").resolve() == Path(__file__).resolve()):
+        raise ValueError("--write-docs needs a source checkout (this mrairc-rt is installed as a package); "
+                         "write the table elsewhere with --out FILE")
+    return root / "docs" / "results.md"
 
 
 def _progress(i: int, n: int, what: str, quiet: bool) -> None:
@@ -44,39 +63,95 @@ def settle_time(t: np.ndarray, x: np.ndarray, target: float, tol: float = 0.02) 
     return float(t[idx[-1] + 1]) if len(idx) else 0.0
 
 
+@functools.lru_cache(maxsize=8)
+def _variant_schedule(path: str):
+    from mrairc_rt.config import load_config  # noqa: PLC0415
+
+    return load_config(path).controller.mmst.load_schedule()
+
+
+def _schedule_variant(cfg: Config, name: str) -> Config | None:
+    """``cfg`` with the MMST schedule of ``SCHEDULE_VARIANTS[name]`` (from the configs directory); None if it is
+    not there."""
+    from mrairc_rt.config import config_dir  # noqa: PLC0415
+
+    p = config_dir() / SCHEDULE_VARIANTS[name]
+    if not p.is_file():
+        return None
+    sch = _variant_schedule(str(p))  # parsed once per process (YAML is slow)
+    mm = cfg.controller.mmst.model_copy(update={"schedule": sch})
+    return cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"mmst": mm})})
+
+
 def _oracle_cell(args):
-    cfg_dict, f, g = args
-    from mrairc_rt.study.oracle import oracle, schedule_seeds
+    """One grid cell's yardsticks: the rms-oracle (any gains stable on the cell's plant; also started from the
+    schedule's gains for the cell) and the max-oracle, both by the fast path; the fixed-gain front inside the
+    all-load stable set (for the figure); and the MMST law run with the rms and max schedules."""
+    cfg_dict, f, g, front_grid = args
+    from mrairc_rt.study.oracle import front, oracle, schedule_seeds  # noqa: PLC0415
 
     cfg = Config.model_validate(cfg_dict)
     sc = Scenario(controller="irc", load_g=g, freq_hz=f)
-    return oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
+    out = oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
+    mo = oracle(cfg, sc, objective="max")
+    out["max_oracle"] = {k: mo[k] for k in ("kd", "kt", "rms_um", "max_um")}
+    fr = front(cfg, sc, n_kd=front_grid[0], n_kt=front_grid[1], optima=False)
+    out["front"] = [{k: p[k] for k in ("kd", "kt", "max_um", "rms_um")} for p in fr["front"]]
+    out["schedules"] = {}
+    for name in SCHEDULE_VARIANTS:
+        c = _schedule_variant(cfg, name)
+        if c is not None:
+            s, _ = simulate(c, Scenario(controller="mrairc", load_g=g, freq_hz=f))
+            out["schedules"][name] = {k: s[k] for k in ("stable", "max_um", "rms_um", "kd_final", "kt_final")}
+    return out
 
 
-def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False) -> list[dict]:
-    """The oracle (best fixed gains) of every grid cell, in parallel processes (~2 min on 2 cores)."""
+def start_grid_oracle(cfg: Config, workers: int = 2, front_grid=(30, 24)):
+    """Submit the oracles (best fixed gains) of every grid cell, the fronts and the schedule variants to
+    ``workers`` processes; returns (executor, futures in grid order). They run while the caller goes on."""
     import concurrent.futures as cf
 
-    jobs = [(cfg.model_dump(mode="json"), f, g) for f in FREQS_HZ for g in LOADS_G]
+    ex = cf.ProcessPoolExecutor(workers)
+    jobs = [(cfg.model_dump(mode="json"), f, g, front_grid) for f in FREQS_HZ for g in LOADS_G]
+    return ex, [ex.submit(_oracle_cell, j) for j in jobs]
+
+
+def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False, front_grid=(30, 24), started=None) -> list[dict]:
+    """The oracles of every grid cell (``start_grid_oracle``), in grid order."""
+    ex, futs = started or start_grid_oracle(cfg, workers, front_grid)
     out = []
-    with cf.ProcessPoolExecutor(workers) as ex:
-        for i, r in enumerate(ex.map(_oracle_cell, jobs)):
-            _progress(i + 1, len(jobs), f"oracle {r['freq_hz']:g} Hz {r['load_g']:g} g", quiet)
+    try:
+        for i, fut in enumerate(futs):
+            r = fut.result()
+            _progress(i + 1, len(futs), f"oracle {r['freq_hz']:g} Hz {r['load_g']:g} g", quiet)
             out.append(r)
+    finally:
+        ex.shutdown(cancel_futures=True)
     if not quiet:
         sys.stderr.write("\n")
     return out
 
 
+def _run(cfg: Config, sc: Scenario, built) -> dict:
+    """One grid cell: fixed-gain IRC by the fast path (the per-tick run where it is not LTI), the laws per tick."""
+    if sc.controller == "irc":
+        from mrairc_rt.study.fastsim import evaluate_or_simulate  # noqa: PLC0415
+
+        return evaluate_or_simulate(cfg, sc, built)
+    s, _ = simulate(cfg, sc, built)
+    return s
+
+
 def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0, with_oracle: bool = False) -> dict:
     t0 = time.perf_counter()
+    started = start_grid_oracle(cfg) if with_oracle else None  # the oracles run while the grid is simulated
     built = build(cfg)
     grid_jobs = [(f, g, c) for f in FREQS_HZ for g in LOADS_G for c in CONTROLLERS]
     n = len(grid_jobs) + 4
     grid = []
     for i, (f, g, c) in enumerate(grid_jobs):
         _progress(i, n, f"grid {f:g} Hz {g:g} g {c}", quiet)
-        s, _ = simulate(cfg, Scenario(controller=c, load_g=g, freq_hz=f, scan_s=scan_s), built)
+        s = _run(cfg, Scenario(controller=c, load_g=g, freq_hz=f, scan_s=scan_s), built)
         grid.append({k: s[k] for k in ("controller", "load_g", "freq_hz", "stable", "max_um", "rms_um",
                                         "k_star", "kd_final", "kt_final", "kd_min", "kd_max", "kt_min",
                                         "kt_max")})
@@ -128,14 +203,22 @@ def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0, with_oracle
                                                                                 r["kt_settle_s"]) <= 0.5
             for r in fig6 if r["controller"] == "mrairc-mit"),
     }
+    max_ok = [(f, g) for f, g in loaded if cell[(f, g, "mrairc")]["max_um"] <= cell[(f, g, "irc")]["max_um"]]
+    checks["mrairc_10hz_1000g_max_le_0.062"] = fig7["mrairc"]["max_um"] <= 0.062
+    checks["mrairc_max_no_worse_than_irc_loaded_cells"] = f"{len(max_ok)}/{len(loaded)}"
+    checks["mrairc_loaded_cells_max_worse"] = [f"{f:g} Hz / {g:g} g" for f, g in loaded if (f, g) not in max_ok]
     out = {"design": {"kd": des.kd, "kt": des.kt, "d": des.d}, "grid": grid, "fig6": fig6, "fig7": fig7,
             "paper_experiment": PAPER_EXP, "checks": checks, "wall_s": time.perf_counter() - t0,
             "scan_s": scan_s}
     if with_oracle:
-        out["oracle"] = grid_oracle(cfg, quiet=quiet)
+        out["oracle"] = grid_oracle(cfg, quiet=quiet, started=started)
         ratios = [cell[(o["freq_hz"], o["load_g"], "mrairc")]["rms_um"] / o["rms_um"] for o in out["oracle"]]
+        mratios = [cell[(o["freq_hz"], o["load_g"], "mrairc")]["max_um"] / o["max_oracle"]["max_um"]
+                   for o in out["oracle"]]
         out["checks"]["mrairc_over_oracle_worst"] = max(ratios)
         out["checks"]["mrairc_over_oracle_cells_le_1.25"] = f"{sum(r <= 1.25 for r in ratios)}/{len(ratios)}"
+        out["checks"]["mrairc_max_over_max_oracle_worst"] = max(mratios)
+        out["wall_s"] = time.perf_counter() - t0
     return out
 
 
@@ -150,40 +233,55 @@ def _f(x) -> str:
 def to_markdown(res: dict) -> str:
     cell = {(r["freq_hz"], r["load_g"], r["controller"]): r for r in res["grid"]}
     lines = ["# Reproduction of the paper's simulations", "",
-             "Generated by `mrairc-rt reproduce` (do not edit by hand). Every figure below is simulated by the "
-             "project's own controller and SIL-stage code (10 kHz, one-sample compute delay, ideal converters), "
+             "Generated by `mrairc-rt reproduce" + (" --oracle" if res.get("oracle") else "") + " --write-docs` "
+             "(do not edit by hand). Every figure below is simulated by the project's own controller and SIL-stage "
+             "code (10 kHz, one-sample compute delay, ideal converters), "
              f"a {res['scan_s']:g} s raster (at least 5 periods) of 2 um peak-to-peak after the paper's 0.2 s hold; "
              "MAX/RMS are Eqs. 21-22 over the last two periods. `mrairc-paper` is Eqs. 15-16 with Eq. 20's gains "
              "taken literally (no normalisation, no projection); `mrairc` is the project's default law "
-             "(docs/method.md). ∞ = the run diverged.", "",
-             "## Fig. 7: 10 Hz raster, 1000 g", "",
+             "(docs/method.md). IRC (fixed gains) is evaluated by the fast path (the loop as an exact LTI system, "
+             "equal to the per-tick simulation to 1e-9 um), the adaptive laws tick by tick. ∞ = the run diverged.",
+             "", "## Fig. 7: 10 Hz raster, 1000 g", "",
              "| controller | MAX (um) | RMS (um) | paper MAX | paper RMS |", "|---|---|---|---|---|"]
     for c, v in res["fig7"].items():
         p = v["paper"] or {}
         lines.append(f"| {c} | {_f(v['max_um'])} | {_f(v['rms_um'])} | {_f(p.get('max_um'))} | "
                      f"{_f(p.get('rms_um'))} |")
-    ora = {(o["freq_hz"], o["load_g"]): o for o in res.get("oracle", [])}
     lines += ["", "## Fig. 9 grid (simulation)", "",
-              "RMS (MAX) in um. `mrairc` = the default MMST law; `mrairc-mit` = MIT rule with normalisation and "
-              "projection; `literal` = Eqs. 15-16 with Eq. 20's gains as printed"
-              + ("; `oracle` = the best fixed-gain IRC for the cell (numerical search: a 12 x 12 grid and the "
-                 "schedule's gains for the cell, then Nelder-Mead)." if ora else "."), "",
-              "| f (Hz) | load (g) | IRC | mrairc | mrairc-mit | literal |" + (" oracle |" if ora else "")
-              + " mrairc/IRC |" + (" mrairc/oracle |" if ora else "") + " mrairc kd, kt |",
-              "|---|---|---|---|---|---|" + ("---|" if ora else "") + "---|" + ("---|" if ora else "") + "---|"]
+              "RMS (MAX) in um. `mrairc` = the default MMST law (the balanced schedule); `mrairc-mit` = MIT rule "
+              "with normalisation and projection; `literal` = Eqs. 15-16 with Eq. 20's gains as printed.", "",
+              "| f (Hz) | load (g) | IRC | mrairc | mrairc-mit | literal | mrairc/IRC RMS | mrairc/IRC MAX "
+              "| mrairc kd, kt |", "|---|---|---|---|---|---|---|---|---|"]
     for f in FREQS_HZ:
         for g in LOADS_G:
             i, m, mit, p = (cell[(f, g, c)] for c in CONTROLLERS)
-            row = (f"| {f:g} | {g:g} | {_f(i['rms_um'])} ({_f(i['max_um'])}) | {_f(m['rms_um'])} ({_f(m['max_um'])}) "
-                   f"| {_f(mit['rms_um'])} ({_f(mit['max_um'])}) | {_f(p['rms_um'])} ({_f(p['max_um'])}) |")
-            if ora:
-                o = ora[(f, g)]
-                row += f" {_f(o['rms_um'])} ({_f(o['max_um'])}) |"
-            row += f" {m['rms_um'] / i['rms_um']:.2f} |"
-            if ora:
-                row += f" {m['rms_um'] / ora[(f, g)]['rms_um']:.2f} |"
-            row += f" {m['kd_final']:.0f}, {m['kt_final']:.0f} |"
-            lines.append(row)
+            lines.append(f"| {f:g} | {g:g} | {_f(i['rms_um'])} ({_f(i['max_um'])}) | {_f(m['rms_um'])} "
+                         f"({_f(m['max_um'])}) | {_f(mit['rms_um'])} ({_f(mit['max_um'])}) | {_f(p['rms_um'])} "
+                         f"({_f(p['max_um'])}) | {m['rms_um'] / i['rms_um']:.2f} | {m['max_um'] / i['max_um']:.2f} "
+                         f"| {m['kd_final']:.0f}, {m['kt_final']:.0f} |")
+    ora = {(o["freq_hz"], o["load_g"]): o for o in res.get("oracle", [])}
+    if ora:
+        names = [n for n in SCHEDULE_VARIANTS if any(n in o.get("schedules", {}) for o in ora.values())]
+        lines += ["", "## Against the best fixed gains (oracles)", "",
+                  "RMS (MAX) in um. `rms-oracle` = the fixed gains of smallest RMS for the cell (numerical search "
+                  "by the fast path over any gains stable on the cell's plant: a 12 x 12 grid and the schedule's "
+                  "gains for the cell, then Nelder-Mead); `max-oracle` = the same search for the smallest MAX. "
+                  "`mrairc` is the default (balanced) schedule; "
+                  + ", ".join(f"`{n} sched.` the MMST law with configs/{SCHEDULE_VARIANTS[n]}" for n in names)
+                  + ". RMS ratio = mrairc's RMS / the rms-oracle's, MAX ratio = mrairc's MAX / the max-oracle's.", "",
+                  "| f (Hz) | load (g) | rms-oracle | max-oracle | mrairc | RMS ratio | MAX ratio |"
+                  + "".join(f" {n} sched. |" for n in names), "|---|---|---|---|---|---|---|" + "---|" * len(names)]
+        for f in FREQS_HZ:
+            for g in LOADS_G:
+                o, m = ora[(f, g)], cell[(f, g, "mrairc")]
+                mo = o["max_oracle"]
+                row = (f"| {f:g} | {g:g} | {_f(o['rms_um'])} ({_f(o['max_um'])}) | {_f(mo['rms_um'])} "
+                       f"({_f(mo['max_um'])}) | {_f(m['rms_um'])} ({_f(m['max_um'])}) | "
+                       f"{m['rms_um'] / o['rms_um']:.2f} | {m['max_um'] / mo['max_um']:.2f} |")
+                for n in names:
+                    v = o["schedules"].get(n)
+                    row += f" {_f(v['rms_um'])} ({_f(v['max_um'])}) |" if v else " — |"
+                lines.append(row)
     lines += ["", "Paper, experiment (Sec. V.C; Fig. 9's bars are not given as numbers):", ""]
     lines += [f"- {k}: {v}" for k, v in res["paper_experiment"].items()]
     lines += ["", "## Fig. 6: convergence on the nominal plant (10 Hz raster from t = 0)", "",
@@ -197,7 +295,8 @@ def to_markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def print_table(res: dict, out=sys.stdout) -> None:
+def print_table(res: dict, out=None) -> None:
+    out = out or sys.stdout  # looked up now: the stream may have been replaced since import
     out.write(to_markdown(res))
     out.write(f"\n(wall time {res['wall_s']:.1f} s)\n")
 
@@ -206,11 +305,26 @@ def print_table(res: dict, out=sys.stdout) -> None:
 def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.add_argument("--no-write", action="store_true", help="don't write docs/results.md")
+    p.add_argument("--out", default=None, metavar="FILE", help="also write the Markdown table to FILE")
+    p.add_argument("--write-docs", action="store_true",
+                   help="write docs/results.md of the source checkout (refused from an installed package)")
+    p.add_argument("--no-write", action="store_true", help="(the default now: nothing is written unless asked)")
     p.add_argument("--oracle", action="store_true", help="also search the best fixed gains of every grid cell "
-                                                         "(the yardstick; ~2 min on 2 cores)")
+                                                         "(rms and max oracles, fronts, the rms/max schedules)")
     p.add_argument("--plots", default=None, metavar="DIR", help="write the figures as PNGs into DIR "
                                                                 "(needs matplotlib: pip install 'mrairc-rt[plots]')")
+
+
+def _writable_dir(path: Path, what: str) -> None:
+    """Fail now, not after the reproduction: ``path`` must be (or become) a directory this process can write."""
+    import tempfile  # noqa: PLC0415
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".mrairc-write-test-"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{what} {str(path)!r} is not a writable directory: {e.strerror or e}") from None
 
 
 def main(args) -> int:
@@ -218,11 +332,28 @@ def main(args) -> int:
     from mrairc_rt.config import load_config  # noqa: PLC0415
 
     cfg = load_config(args.config)
+    targets = []
+    if args.out:
+        targets.append(Path(args.out))
+    if args.write_docs:
+        targets.append(checkout_results())
+    for t in targets:  # every output is checked before the reproduction runs
+        _writable_dir(t.parent, "--out/--write-docs: the folder")
+        if t.exists() and not t.is_file():
+            raise ValueError(f"{t} exists and is not a file")
+    if args.plots:
+        from mrairc_rt.study.plots import _matplotlib  # noqa: PLC0415
+
+        try:
+            _matplotlib()
+        except RuntimeError as e:
+            raise ValueError(f"--plots: {e}") from None
+        _writable_dir(Path(args.plots), "--plots:")
     res = reproduce(cfg, quiet=args.quiet, with_oracle=args.oracle)
-    if not args.no_write:
-        DOCS_RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        DOCS_RESULTS.write_text(to_markdown(res))
-        sys.stderr.write(f"[reproduce] table written to {DOCS_RESULTS}\n")
+    text = to_markdown(res)
+    for t in targets:
+        t.write_text(text)
+        sys.stderr.write(f"[reproduce] table written to {t}\n")
     if args.plots:
         from mrairc_rt.study.plots import write_plots
 

@@ -51,13 +51,24 @@ def test_png_is_valid_and_not_blank(written, name):
     assert float(np.std(img[..., :3])) > 0.0
 
 
-def test_oracle_entries_are_drawn_when_present(cfg, res, tmp_path):
-    # an "oracle" list is optional; with one the grid figure still renders (values here are arbitrary)
+def test_oracle_entries_and_fronts_are_drawn_when_present(cfg, res, tmp_path):
+    # an "oracle" list is optional; with one the grid figure still renders, and with fronts a fifth figure of the
+    # per-cell MAX/RMS fronts is written (values here are arbitrary: a figure test, not a results test)
     cell = {(r["freq_hz"], r["load_g"]): r for r in res["grid"] if r["controller"] == "irc"}
-    res2 = dict(res, oracle=[{"freq_hz": f, "load_g": g, "rms_um": r["rms_um"], "max_um": r["max_um"]}
-                             for (f, g), r in cell.items()])
-    paths = write_plots(cfg, res2, tmp_path / "with_oracle")
+    ora = [{"freq_hz": f, "load_g": g, "rms_um": r["rms_um"], "max_um": r["max_um"],
+            "max_oracle": {"rms_um": 2 * r["rms_um"], "max_um": 0.5 * r["max_um"]},
+            "front": [{"max_um": r["max_um"] * (0.5 + 0.1 * k), "rms_um": r["rms_um"] * (2.0 - 0.2 * k)}
+                      for k in range(5)],
+            "schedules": {"rms": {"stable": True, "rms_um": r["rms_um"], "max_um": r["max_um"]}}}
+           for (f, g), r in cell.items()]
+    paths = write_plots(cfg, dict(res, oracle=ora), tmp_path / "with_oracle")
+    assert sorted(p.name for p in paths) == sorted(NAMES + ("fig9_fronts.png",))
     assert all(p.read_bytes()[:8] == PNG_MAGIC for p in paths)
+    img = imread(tmp_path / "with_oracle" / "fig9_fronts.png")
+    assert img.shape[0] > 300 and float(np.std(img[..., :3])) > 0.0
+    # without fronts (e.g. an older result) the four figures only
+    plain = [{k: o[k] for k in ("freq_hz", "load_g", "rms_um", "max_um")} for o in ora]
+    assert sorted(p.name for p in write_plots(cfg, dict(res, oracle=plain), tmp_path / "plain")) == sorted(NAMES)
 
 
 def test_clear_error_without_matplotlib(cfg, res, tmp_path, monkeypatch):

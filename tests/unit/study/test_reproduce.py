@@ -71,3 +71,61 @@ def test_fig6_gains_settle_within_2pct_in_half_a_second(res):
             assert r["kt_settle_s"] is not None and r["kt_settle_s"] <= 0.5, r
             assert r["kd_final"] == pytest.approx(res["design"]["kd"], rel=0.02)
             assert r["kt_final"] == pytest.approx(258.0, rel=0.02)
+
+
+# ---- the command's outputs: written only when asked, checked before the reproduction runs ---------------------
+import sys  # noqa: E402
+
+from mrairc_rt.cli import main as cli_main  # noqa: E402
+from mrairc_rt.study import reproduce as rep  # noqa: E402
+
+
+@pytest.fixture
+def no_rerun(monkeypatch, res):
+    """reproduce() replaced by the module's result; ``calls`` counts how often the command ran it."""
+    calls = []
+
+    def fake(*a, **k):
+        calls.append(1)
+        return res
+
+    monkeypatch.setattr(rep, "reproduce", fake)
+    return calls
+
+
+def test_nothing_is_written_unless_asked(no_rerun, capsys, tmp_path, monkeypatch):
+    docs = rep.checkout_results()
+    before = docs.stat().st_mtime_ns if docs.exists() else None
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(["reproduce", "--quiet"]) == 0
+    assert "# Reproduction of the paper's simulations" in capsys.readouterr().out
+    assert (docs.stat().st_mtime_ns if docs.exists() else None) == before
+    assert list(tmp_path.iterdir()) == []
+    out = tmp_path / "sub" / "results.md"
+    assert cli_main(["reproduce", "--quiet", "--out", str(out)]) == 0
+    assert out.read_text().startswith("# Reproduction of the paper's simulations")
+
+
+def test_write_docs_is_refused_outside_a_source_checkout(monkeypatch, tmp_path):
+    fake = tmp_path / "site-packages" / "mrairc_rt" / "study" / "reproduce.py"
+    monkeypatch.setattr(rep, "__file__", str(fake))
+    with pytest.raises(ValueError, match="--write-docs needs a source checkout"):
+        rep.checkout_results()
+
+
+def test_plots_without_matplotlib_fail_before_the_reproduction(no_rerun, capsys, tmp_path, monkeypatch):
+    for m in ("matplotlib", "matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.patches"):
+        monkeypatch.setitem(sys.modules, m, None)
+    assert cli_main(["reproduce", "--quiet", "--plots", str(tmp_path / "figs")]) == 2
+    err = capsys.readouterr().err
+    assert "matplotlib is not installed" in err and "pip install 'mrairc-rt[plots]'" in err
+    assert no_rerun == []  # failed at once, nothing ran
+
+
+def test_plots_into_an_unwritable_folder_fail_before_the_reproduction(no_rerun, capsys, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    assert cli_main(["reproduce", "--quiet", "--plots", str(blocker / "figs")]) == 2
+    assert "not a writable directory" in capsys.readouterr().err
+    assert cli_main(["reproduce", "--quiet", "--out", str(blocker / "results.md")]) == 2
+    assert no_rerun == []
