@@ -1,9 +1,12 @@
 """``mrairc-rt bench sim``: cost of one tick (controller update + SIL emulator read/write through the HAL)
-in CPython, and the wall time of the whole paper reproduction. IRC and MRAIRC are timed interleaved, in
-the same process, ``repeats`` times each; medians are reported (the machine is shared and noisy)."""
+in CPython, the fast path's fixed-gain evaluations per second (``fastsim``: a whole scenario per evaluation,
+batched and one at a time, beside the per-tick simulation of the same scenario), and the wall time of the whole
+paper reproduction. Each is timed ``repeats`` times in the same process; medians are reported (the machine
+is shared and noisy)."""
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 
@@ -29,6 +32,31 @@ def _one(cfg: Config, built, controller: str, ticks: int) -> float:
     return dt / len(yd) / 1e3
 
 
+def _fast(cfg: Config, built, n_batch: int, n_single: int) -> tuple[float, float, float]:
+    """(evaluations/s batched, evaluations/s one at a time, per-tick simulations/s) of fixed-gain IRC on the
+    10 Hz / 1000 g raster of the paper, over a grid of gains the loop is stable with."""
+    import numpy as np  # noqa: PLC0415
+
+    from mrairc_rt.study.fastsim import FixedGainEvaluator  # noqa: PLC0415
+    from mrairc_rt.study.sim import Scenario, simulate  # noqa: PLC0415
+
+    sc = Scenario(controller="irc", load_g=1000.0, freq_hz=10.0)
+    ev = FixedGainEvaluator(cfg, sc, built)
+    safe = built.limits.safe
+    kd = np.geomspace(safe.kd_min * 3, safe.kd_max * 0.9, n_batch)
+    kt = np.array([0.7 * safe.kt_limit(float(k)) for k in kd])
+    t0 = time.perf_counter()
+    ev.run(1000.0, kd, kt)
+    batch = n_batch / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for a, b in zip(kd[:n_single], kt[:n_single]):
+        ev.run(1000.0, a, b)
+    single = n_single / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    simulate(cfg, dataclasses.replace(sc, kd0=float(kd[0]), kt0=float(kt[0])), built)
+    return batch, single, 1.0 / (time.perf_counter() - t0)
+
+
 def bench_sim(cfg: Config, repeats: int = 7, ticks: int = 20000, with_reproduce: bool = True) -> dict:
     from mrairc_rt.wiring import build
 
@@ -41,6 +69,10 @@ def bench_sim(cfg: Config, repeats: int = 7, ticks: int = 20000, with_reproduce:
            "irc_us_per_tick_all": [round(x, 3) for x in irc], "mrairc_us_per_tick_all": [round(x, 3) for x in mr],
            "ticks_per_run": ticks, "repeats": repeats,
            "realtime_factor_mrairc": (cfg.ts_s * 1e6) / statistics.median(mr)}
+    fb, fs, pt = zip(*(_fast(cfg, built, 256, 32) for _ in range(repeats)))
+    out.update({"fast_path_evals_per_s": statistics.median(fb), "fast_path_single_evals_per_s": statistics.median(fs),
+                "per_tick_evals_per_s": statistics.median(pt),
+                "fast_path_scenario": "irc, 10 Hz / 1000 g raster (1.2 s, 12000 ticks); batch of 256 gains"})
     if with_reproduce:
         from mrairc_rt.study.reproduce import reproduce
 
