@@ -18,8 +18,8 @@ so s[k+1] = A s[k] + B r[k], y[k] = Cy s[k], u[k] = Cu s[k] + Du r[k]. With one 
 are those of ``discrete.closed_loop_poles`` (the same loop as a transfer function).
 
 The response is computed in modal form: A = V diag(lambda) V^-1, and each complex-conjugate pair (or pair of
-real poles) becomes one real second-order section filtered by ``scipy.signal.lfilter`` (C speed) with the
-initial state as the filter's initial conditions. A section of two poles is as well conditioned as the poles
+real poles) becomes one real second-order all-pole filter run by ``scipy.signal.lfilter`` (C speed), the
+initial state as the filter's initial conditions, every output a two-tap combination of its result. A section of two poles is as well conditioned as the poles
 themselves, unlike the closed loop's single high-order transfer function (poles clustered near z = 1 at
 10 kHz: its direct-form coefficients lose ~1e-9 um in a 1 s run, measured). Where the eigenvectors are
 ill-conditioned (near-repeated poles) the state recursion itself runs instead (numpy, exact, slower).
@@ -116,43 +116,72 @@ def _recursion(loop: LoopSS, i: int, s0: np.ndarray, r: np.ndarray) -> np.ndarra
     return out
 
 
+def _groups(lam: np.ndarray) -> list[tuple[int, ...]]:
+    """Pole groups of one all-pole filter each: a complex pair (its member of positive imaginary part), or two
+    real poles that are well apart, or one real pole."""
+    groups: list[tuple[int, ...]] = [(j,) for j in np.nonzero(lam.imag > 0.0)[0]]
+    reals = sorted(np.nonzero(lam.imag == 0.0)[0], key=lambda j: lam[j].real)
+    while reals:
+        j = reals.pop()
+        far = [k for k in reals if abs(lam[j].real - lam[k].real) > 1e-3 * max(abs(lam[j]), abs(lam[k]), 1e-300)]
+        if far:
+            k = far[0]
+            reals.remove(k)
+            groups.append((j, k))
+        else:
+            groups.append((j,))
+    return groups
+
+
 def _modal(lam: np.ndarray, beta: np.ndarray, z0: np.ndarray, cv: np.ndarray, x: np.ndarray,
            out: np.ndarray) -> bool:
     """Adds the outputs cv @ z of the modal system z[k+1] = lam z[k] + beta x[k], z[0] = z0 (one candidate) to
     ``out`` (2, N); False (``out`` untouched) when a mode is not driven by the input (beta = 0: this form cannot
     carry its state).
 
-    Each complex-conjugate pair (or real pole) is one all-pole ``lfilter`` run w = x / a(q) (a the pole pair's
-    real polynomial): its modal state is z[k] = beta (w[k-1] - conj(lam) w[k-2]) (a real pole: beta w[k-1]),
-    so every output is a two-tap combination of w, and the initial state sets w[-1], w[-2]."""
-    keep = lam.imag >= 0.0  # a pair is handled at its partner of positive imaginary part
-    if np.any(beta[keep] == 0.0):
+    Each complex-conjugate pair (or pair of real poles, or single real pole) is one all-pole ``lfilter`` run
+    w = x / a(q), a = (1 - lam q)(1 - lam' q): the modal state of lam is z[k] = beta (w[k-1] - lam' w[k-2]) (a
+    single real pole: beta w[k-1]), so every output is a two-tap combination of w, and the initial state sets
+    w[-1], w[-2]."""
+    groups = _groups(lam)
+    if any(beta[j] == 0.0 for g in groups for j in g):
         return False
-    n_rows = int(np.sum(keep) + np.sum(lam.imag > 0.0))
-    nx = len(x)
-    w = np.empty((n_rows, nx))
-    coef = np.empty((out.shape[0], n_rows))
+    n_rows = sum(1 if len(g) == 1 and lam[g[0]].imag == 0.0 else 2 for g in groups)
+    w = np.empty((n_rows, len(x)))
+    coef = np.zeros((out.shape[0], n_rows))
     r = 0
-    for j in np.nonzero(keep)[0]:
-        lm, bj = lam[j], beta[j]
-        q = z0[j] / bj
-        cb = cv[:, j] * bj
-        if lm.imag > 0.0:
-            a1, a2 = -2.0 * lm.real, lm.real * lm.real + lm.imag * lm.imag
-            wm2 = q.imag / lm.imag
-            wm1 = q.real + lm.real * wm2
-            f = signal.lfilter([1.0], [1.0, a1, a2], x, zi=[-a1 * wm1 - a2 * wm2, -a2 * wm1])[0]
-            w[r, 0], w[r, 1:] = wm1, f[:-1]  # w[k-1]
-            w[r + 1, 0], w[r + 1, 1], w[r + 1, 2:] = wm2, wm1, f[:-2]  # w[k-2]
-            coef[:, r] = 2.0 * cb.real
-            coef[:, r + 1] = -2.0 * (cb * np.conj(lm)).real
-            r += 2
-        else:
-            lr, wm1 = lm.real, q.real
+    for g in groups:
+        if len(g) == 1 and lam[g[0]].imag == 0.0:  # one real pole: z = beta w[k-1]
+            j = g[0]
+            lr, wm1 = lam[j].real, (z0[j] / beta[j]).real
             f = signal.lfilter([1.0], [1.0, -lr], x, zi=[lr * wm1])[0]
             w[r, 0], w[r, 1:] = wm1, f[:-1]
-            coef[:, r] = cb.real
+            coef[:, r] = (cv[:, j] * beta[j]).real
             r += 1
+            continue
+        if len(g) == 1:  # a complex pair: z = beta (w[k-1] - conj(lam) w[k-2]), y += 2 Re(c z)
+            j = g[0]
+            lm = lam[j]
+            a1, a2 = -2.0 * lm.real, lm.real * lm.real + lm.imag * lm.imag
+            q = z0[j] / beta[j]
+            wm2 = q.imag / lm.imag
+            wm1 = q.real + lm.real * wm2
+            cb = cv[:, j] * beta[j]
+            c1, c2 = 2.0 * cb.real, -2.0 * (cb * np.conj(lm)).real
+        else:  # two real poles: z1 = b1 (w[k-1] - l2 w[k-2]), z2 = b2 (w[k-1] - l1 w[k-2])
+            j, k = g
+            l1, l2 = lam[j].real, lam[k].real
+            a1, a2 = -(l1 + l2), l1 * l2
+            q1, q2 = (z0[j] / beta[j]).real, (z0[k] / beta[k]).real
+            wm2 = (q1 - q2) / (l1 - l2)
+            wm1 = q1 + l2 * wm2
+            cb1, cb2 = (cv[:, j] * beta[j]).real, (cv[:, k] * beta[k]).real
+            c1, c2 = cb1 + cb2, -(cb1 * l2 + cb2 * l1)
+        f = signal.lfilter([1.0], [1.0, a1, a2], x, zi=[-a1 * wm1 - a2 * wm2, -a2 * wm1])[0]
+        w[r, 0], w[r, 1:] = wm1, f[:-1]  # w[k-1]
+        w[r + 1, 0], w[r + 1, 1], w[r + 1, 2:] = wm2, wm1, f[:-2]  # w[k-2]
+        coef[:, r], coef[:, r + 1] = c1, c2
+        r += 2
     out += coef @ w
     return True
 
