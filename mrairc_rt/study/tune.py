@@ -4,8 +4,8 @@ error (its Step 4). Offline code.
 Stage 1, the gain schedule (``--schedule compute``, ``--objective rms|max|balanced``): at every schedule row's
 load and half-way between rows, the rms- and max-oracles (best fixed IRC gains, restricted to the gain set that
 is stable for EVERY load of the envelope) and the fixed IRC design's MAX; then for each (row, scan frequency)
-the gains that minimise the objective's worst ratio over the row's cell, and two smoothing passes that add
-the gains the schedule interpolates half-way to each neighbouring row to the worst case. Every fixed-gain
+the gains that minimise the objective's worst ratio over the row's cell, and a smoothing pass in which every
+odd row also counts the gains the schedule interpolates half-way to its two neighbours. Every fixed-gain
 evaluation here is the fast path (``fastsim``: exact, batched). That table is what the MMST law switches to;
 ``--schedule-only`` stops there.
 Stage 2, the free parameters of the law (estimator time constant, switching hysteresis, gain slew): each
@@ -54,6 +54,10 @@ def _cfg(cfg_dict: dict) -> Config:
     return Config.model_validate(cfg_dict)
 
 
+#: the point oracles' local grids (``oracle.LOCAL_LEVELS``): one centre per level (the rows use two)
+POINT_LOCAL = ((5, 0.25, 0.06, 1), (5, 0.06, 0.015, 1))
+
+
 def job_point_oracle(cfg_dict: dict, freq_hz: float, load_g: float, n_grid: int, max_evals: int) -> dict:
     """At one load, inside the all-load stable set: the rms-oracle (kd, kt, rms_um), the max-oracle (max_kd,
     max_kt, max_um) and the fixed IRC design's RMS and MAX (the balanced objective's cap)."""
@@ -66,11 +70,12 @@ def job_point_oracle(cfg_dict: dict, freq_hz: float, load_g: float, n_grid: int,
     safe = built_for(cfg).limits.safe
     ev = CellEvaluator(cfg, sc, (load_g,), safe)
     starts = evaluate_starts(ev, safe_grid(safe, n_grid, n_grid))  # one batch for both searches
-    r = search(ev, "rms", Refs.raw(), starts, max_evals)
-    m = search(ev, "max", Refs.raw(), starts, max_evals)
+    r = search(ev, "rms", Refs.raw(), starts, max_evals, local=POINT_LOCAL)
+    m = search(ev, "max", Refs.raw(), starts, max_evals, local=POINT_LOCAL)
     irc_r, irc_m = irc_metrics(cfg, sc, (load_g,))
-    return {"kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"][0], "max_kd": m["kd"], "max_kt": m["kt"],
-            "max_um": m["max_um"][0], "irc_rms_um": float(irc_r[0]), "irc_max_um": float(irc_m[0])}
+    return {"freq_hz": freq_hz, "load_g": load_g, "kd": r["kd"], "kt": r["kt"], "rms_um": r["rms_um"][0],
+            "max_kd": m["kd"], "max_kt": m["kt"], "max_um": m["max_um"][0], "irc_rms_um": float(irc_r[0]),
+            "irc_max_um": float(irc_m[0])}
 
 
 def job_point_polish(cfg_dict: dict, freq_hz: float, load_g: float, seeds_rms: list, seeds_max: list,
@@ -91,8 +96,8 @@ def job_point_polish(cfg_dict: dict, freq_hz: float, load_g: float, seeds_rms: l
 
 def job_schedule_row(cfg_dict: dict, freq_hz: float, loads_g: list[float], oracle_rms_um: list[float],
                      seeds: list[list[float]], n_grid: int, max_evals: int, objective: str = "rms",
-                     oracle_max_um: list[float] | None = None, irc_max_um: list[float] | None = None,
-                     links: list | None = None) -> dict:
+                     oracle_max_um: list[float] | None = None, irc_rms_um: list[float] | None = None,
+                     irc_max_um: list[float] | None = None, links: list | None = None) -> dict:
     from mrairc_rt.study.fastsim import built_for
     from mrairc_rt.study.oracle import LOCAL_LEVELS, robust_gains
 
@@ -100,6 +105,7 @@ def job_schedule_row(cfg_dict: dict, freq_hz: float, loads_g: list[float], oracl
     return robust_gains(cfg, freq_hz, tuple(loads_g), tuple(oracle_rms_um), tuple(map(tuple, seeds)),
                         safe=built_for(cfg).limits.safe, n_grid=n_grid, max_evals=max_evals, objective=objective,
                         oracle_max_um=None if oracle_max_um is None else tuple(oracle_max_um),
+                        irc_rms_um=None if irc_rms_um is None else tuple(irc_rms_um),
                         irc_max_um=None if irc_max_um is None else tuple(irc_max_um),
                         links=tuple(map(tuple, links or ())), local=() if links else LOCAL_LEVELS)
 
@@ -238,14 +244,14 @@ OBJECTIVE_NOTES = {
            "row's cell",
     "max": "the gains inside the all-load stable set with the smallest worst MAX ratio to the max-oracle over the "
            "row's cell",
-    "balanced": "the gains inside the all-load stable set with the smallest worst RMS ratio to the rms-oracle over "
-                "the row's cell among those whose MAX is at least 12 % below the fixed IRC design's at every load "
-                "of the cell",
+    "balanced": "the gains inside the all-load stable set that are, over the row's cell and in this order, no "
+                "worse than the fixed IRC design in RMS or MAX at any load, 12 % below IRC's MAX as far as that "
+                "allows, of the smallest worst RMS ratio to the rms-oracle",
 }
 
 
 def compute_points(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
-                   point_search: tuple[int, int] = (9, 40), polish_passes: int = 1,
+                   point_search: tuple[int, int] = (9, 30), polish_passes: int = 1,
                    polish_evals: int = 30) -> dict:
     """The oracles of every row's load and every half-way load between rows (rms and max, inside the all-load
     stable set, by the fast path), polished by restarts from the neighbouring loads' optima, and the fixed IRC
@@ -253,7 +259,7 @@ def compute_points(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz,
     fix = (base["stage"], base["controller"]["limits"], base["loop"], base["loop"]["compute_delay_samples"])
     cells = schedule_cells(loads_g)
     points = sorted({(f, g) for f in freqs_hz for c in cells for g in c})
-    pjobs = [(_key("point-v4", *fix, f, g, *point_search), job_point_oracle, (base, f, g, *point_search))
+    pjobs = [(_key("point-v5", *fix, f, g, *point_search), job_point_oracle, (base, f, g, *point_search))
              for f, g in points]
     pts = dict(zip(points, run_jobs(ex, state, pjobs, "schedule: oracles per load", quiet).values()))
     pts = {k: dict(v) for k, v in pts.items()}
@@ -268,7 +274,7 @@ def compute_points(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz,
                 near = col[max(0, i - 2):i + 3]
                 sr = [[pts[(f, h)]["kd"], pts[(f, h)]["kt"]] for h in near]
                 sm = [[pts[(f, h)]["max_kd"], pts[(f, h)]["max_kt"]] for h in near]
-                pjobs.append((_key("polish-v4", *fix, f, g, sr, sm, polish_evals), job_point_polish,
+                pjobs.append((_key("polish-v5", *fix, f, g, sr, sm, polish_evals), job_point_polish,
                               (base, f, g, sr, sm, polish_evals)))
                 order.append((f, g))
         res = run_jobs(ex, state, pjobs, f"schedule: polish {k + 1}/{polish_passes}", quiet).values()
@@ -282,14 +288,17 @@ def compute_points(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz,
 
 
 def compute_rows(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, pts: dict, objective: str,
-                 quiet: bool, row_search: tuple[int, int] = (5, 50), smooth_passes: int = 2,
-                 smooth_evals: int = 25) -> tuple[list[dict], dict]:
+                 quiet: bool, row_search: tuple[int, int] = (5, 50), smooth_passes: int = 1,
+                 smooth_evals: int = 30) -> tuple[list[dict], dict]:
     """Per (row, scan frequency), the gains that minimise ``objective`` over the row's cell
-    (``oracle.robust_gains``): the load estimate may be anywhere in the cell. Then ``smooth_passes`` passes in
-    which every row is searched again (from its gains, its neighbours' and their midpoints) with the two
-    half-way loads to its neighbours added to its worst case, at the midpoint of its gains and the neighbour's
-    of the previous pass: what the schedule interpolates there. Returns (the row results, frequency-major; the
-    schedule as ``ScheduleConfig`` fields)."""
+    (``oracle.robust_gains``): the load estimate may be anywhere in the cell. Then ``smooth_passes`` passes,
+    the odd rows then the even ones, in which a row is searched again (from its gains, its neighbours' and
+    their midpoints) with the two half-way loads to its neighbours added to its worst case, run at the midpoint
+    of its gains and the neighbour's (fixed during the pass): what the schedule interpolates there. With one
+    pass (the default) the even rows keep the gains that are best for their cells (the paper's grid loads 0,
+    200, 400, 800 and 1000 g are all even rows) and every half-way point between rows is optimised, by the odd
+    row it joins, with both final rows. Returns (the row results, frequency-major; the schedule as
+    ``ScheduleConfig`` fields)."""
     from mrairc_rt.study.oracle import OBJECTIVES  # noqa: PLC0415
 
     if objective not in OBJECTIVES:
@@ -300,8 +309,7 @@ def compute_rows(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, p
     n_f, n_l = len(freqs_hz), len(L)
 
     def refs(f, cell):
-        return ([pts[(f, g)]["rms_um"] for g in cell], [pts[(f, g)]["max_um"] for g in cell],
-                [pts[(f, g)]["irc_max_um"] for g in cell])
+        return tuple([pts[(f, g)][k] for g in cell] for k in ("rms_um", "max_um", "irc_rms_um", "irc_max_um"))
 
     rjobs = []
     for f in freqs_hz:
@@ -310,14 +318,18 @@ def compute_rows(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, p
             seeds = [[pts[(f, g)]["kd"], pts[(f, g)]["kt"]] for g in near]
             if objective != "rms":
                 seeds += [[pts[(f, g)]["max_kd"], pts[(f, g)]["max_kt"]] for g in near]
-            ora, oma, ima = refs(f, cell)
-            rjobs.append((_key("row-v4", *fix, f, cell, objective, ora, oma, ima, seeds, *row_search),
-                          job_schedule_row, (base, f, list(cell), ora, seeds, *row_search, objective, oma, ima)))
+            ora, oma, ira, ima = refs(f, cell)
+            rjobs.append((_key("row-v6", *fix, f, cell, objective, ora, oma, ira, ima, seeds, *row_search),
+                          job_schedule_row, (base, f, list(cell), ora, seeds, *row_search, objective, oma, ira, ima)))
     rows = list(run_jobs(ex, state, rjobs, f"schedule: {objective} rows", quiet).values())
+    # red-black, odd rows first: each pass moves every other row with its neighbours fixed, so that every
+    # half-way link is optimised last by the row it joins, with the neighbour's final gains
     for k in range(smooth_passes):
-        sjobs = []
+        sjobs, order = [], []
         for j, f in enumerate(freqs_hz):
             for i, cell in enumerate(cells):
+                if i % 2 != (k + 1) % 2:
+                    continue
                 me = rows[j * n_l + i]
                 links, seeds = [], [[me["kd"], me["kt"]]]
                 for nb in (i - 1, i + 1):
@@ -325,13 +337,16 @@ def compute_rows(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, p
                         o = rows[j * n_l + nb]
                         h = 0.5 * (L[i] + L[nb])
                         p = pts[(f, h)]
-                        links.append([h, o["kd"], o["kt"], p["rms_um"], p["max_um"], p["irc_max_um"]])
+                        links.append([h, o["kd"], o["kt"], p["rms_um"], p["max_um"], p["irc_rms_um"], p["irc_max_um"]])
                         seeds += [[o["kd"], o["kt"]], [0.5 * (me["kd"] + o["kd"]), 0.5 * (me["kt"] + o["kt"])]]
-                ora, oma, ima = refs(f, cell)
-                sjobs.append((_key("smooth-v2", *fix, f, cell, objective, ora, oma, ima, seeds, links, smooth_evals),
-                              job_schedule_row, (base, f, list(cell), ora, seeds, 0, smooth_evals, objective, oma,
-                                                 ima, links)))
-        rows = list(run_jobs(ex, state, sjobs, f"schedule: smooth {k + 1}/{smooth_passes}", quiet).values())
+                ora, oma, ira, ima = refs(f, cell)
+                sjobs.append((_key("smooth-v6", *fix, f, cell, objective, ora, oma, ira, ima, seeds, links,
+                                   smooth_evals), job_schedule_row,
+                              (base, f, list(cell), ora, seeds, 0, smooth_evals, objective, oma, ira, ima, links)))
+                order.append(j * n_l + i)
+        done = run_jobs(ex, state, sjobs, f"schedule: smooth {'odd even'.split()[k % 2]} rows", quiet).values()
+        for idx, r in zip(order, done):
+            rows[idx] = r
     at = lambda i, j: rows[j * n_l + i]  # noqa: E731
     return rows, {"loads_g": L, "freqs_hz": [float(x) for x in freqs_hz],
                   "kd": [[at(i, j)["kd"] for j in range(n_f)] for i in range(n_l)],
@@ -344,9 +359,9 @@ def compute_rows(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, p
 
 
 def compute_schedule(ex: cf.Executor, state: State, base: dict, loads_g, freqs_hz, quiet: bool,
-                     point_search: tuple[int, int] = (9, 40), row_search: tuple[int, int] = (5, 50),
+                     point_search: tuple[int, int] = (9, 30), row_search: tuple[int, int] = (5, 50),
                      polish_passes: int = 1, polish_evals: int = 30, objective: str = "balanced",
-                     smooth_passes: int = 2, smooth_evals: int = 25) -> tuple:
+                     smooth_passes: int = 1, smooth_evals: int = 30) -> tuple:
     """Stage 1: the oracles per load (``compute_points``), then the rows (``compute_rows``) for ``objective``.
     Jobs in parallel; rows are independent. ``point_search`` and ``row_search`` are (grid points per axis,
     Nelder-Mead evaluations) of the two searches. Returns (the row results, frequency-major; the schedule)."""
@@ -362,7 +377,7 @@ def schedule_smoothness(cfg: Config, schedule: dict, pts: dict, rows: list[dict]
     objective there is within the cell's tolerance: no worse than the larger of the two rows' worst scores
     over their cells. Fast path only."""
     from mrairc_rt.control.laws.mmst import GainSchedule  # noqa: PLC0415
-    from mrairc_rt.study.oracle import CellEvaluator, Refs, balanced_cap, score  # noqa: PLC0415
+    from mrairc_rt.study.oracle import CellEvaluator, Refs, score  # noqa: PLC0415
     from mrairc_rt.study.sim import Scenario  # noqa: PLC0415
     from mrairc_rt.study.fastsim import built_for  # noqa: PLC0415
 
@@ -385,8 +400,7 @@ def schedule_smoothness(cfg: Config, schedule: dict, pts: dict, rows: list[dict]
                 ev = CellEvaluator(cfg, Scenario(controller="irc", load_g=h, freq_hz=f), (h,))
             stable = bool(ev.feasible([a], [b])[0])
             p = pts[(f, h)]
-            refs = Refs((p["rms_um"],), (p["max_um"],),
-                        balanced_cap((p["irc_max_um"],)) if objective == "balanced" else (math.inf,))
+            refs = Refs((p["rms_um"],), (p["max_um"],), (p["irc_rms_um"],), (p["irc_max_um"],))
             r, m = ev.metrics([a], [b])
             sc = float(score(objective, r, m, refs)[0])
             tol = max(rows[j * n_l + i]["cell_score"], rows[j * n_l + i + 1]["cell_score"])
@@ -409,10 +423,13 @@ def write_schedule(path: Path, schedule: dict, objective: str = "balanced") -> N
     ``controller.mmst.schedule_file``."""
     sch = {k: ([[round(v, 6) for v in r] for r in val] if k in ("kd", "kt", "worst_ratio") else val)
            for k, val in schedule.items()}
-    head = ("# Gain schedule of the MMST law (controller.adaptation.law: mmst), written by\n"
-            f"# `mrairc-rt tune --schedule compute --objective {objective} --schedule-out`: per load row and scan\n"
-            f"# frequency, {OBJECTIVE_NOTES[objective]}\n"
-            "# (its load and the loads half-way to its neighbours). A valid config on its own.\n")
+    import textwrap  # noqa: PLC0415
+
+    text = (f"Gain schedule of the MMST law (controller.adaptation.law: mmst), written by `mrairc-rt tune "
+            f"--schedule compute --objective {objective} --schedule-out`: per load row and scan frequency, "
+            f"{OBJECTIVE_NOTES[objective]} (its load and the loads half-way to its neighbours, where the "
+            f"interpolated gains count too). A valid config on its own.")
+    head = "".join(f"# {line}\n" for line in textwrap.wrap(text, 110))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(head + yaml.safe_dump({"controller": {"mmst": {"schedule": sch}}}, sort_keys=False,
                                           default_flow_style=None, width=200))
@@ -531,7 +548,8 @@ def add_arguments(p) -> None:
                         "fast path); default %(default)s")
     p.add_argument("--objective", choices=OBJECTIVES, default="balanced",
                    help="with --schedule compute: what each row minimises over its cell: rms, max, or balanced = "
-                        "the RMS with MAX at least 12 %% below IRC's (docs/method.md); default %(default)s")
+                        "never worse than IRC, the MAX 12 %% below IRC's as far as that allows, then the RMS "
+                        "(docs/method.md); default %(default)s")
     p.add_argument("--schedule-out", default=None,
                    help="with --schedule compute: also write the schedule alone (e.g. configs/schedule.yaml)")
     p.add_argument("--schedule-only", action="store_true",

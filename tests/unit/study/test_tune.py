@@ -89,7 +89,7 @@ def small_schedule(tmp_path_factory):
         rows = {obj: compute_rows(ex, state, base, (0.0, 200.0), (20.0,), pts, obj, True, row_search=(2, 5),
                                   smooth_passes=0) for obj in OBJECTIVES}
         rows["smoothed"] = compute_rows(ex, state, base, (0.0, 200.0), (20.0,), pts, "balanced", True,
-                                        row_search=(2, 5), smooth_passes=1, smooth_evals=5)
+                                        row_search=(2, 5), smooth_passes=2, smooth_evals=5)
     finally:
         close()
         state.close()
@@ -105,7 +105,7 @@ def _score(obj, cfg, cell, kd, kt, pts, extra=()):
     """The row objective re-measured by plain (per-tick) simulation of IRC at these gains over the cell's loads,
     plus ``extra`` columns (load, kd, kt) run at their own gains (the interpolated gains half-way to a
     neighbour): the worst RMS ratio, the worst MAX ratio, or for balanced the worst RMS ratio + 100 x the worst
-    relative excess (x 100) of MAX over 0.88 x IRC's MAX."""
+    relative excess of MAX over 0.88 x IRC's MAX + 1000 x the worst relative excesses over IRC's MAX and RMS."""
     cols = [(g, kd, kt) for g in cell] + list(extra)
     m = [_irc_sim(cfg, *c) for c in cols]
     r = max(a / pts[(20.0, g)]["rms_um"] for (g, _, _), (a, _) in zip(cols, m))
@@ -113,8 +113,10 @@ def _score(obj, cfg, cell, kd, kt, pts, extra=()):
         return r
     if obj == "max":
         return max(b / pts[(20.0, g)]["max_um"] for (g, _, _), (_, b) in zip(cols, m))
-    over = max(b / (0.88 * pts[(20.0, g)]["irc_max_um"]) for (g, _, _), (_, b) in zip(cols, m)) - 1.0
-    return r + 100.0 * max(over, 0.0)
+    def over(i, key, scale=1.0):  # the worst relative excess of metric i over scale x IRC's
+        return max(0.0, max(x[i] / (scale * pts[(20.0, g)][key]) for (g, _, _), x in zip(cols, m)) - 1.0)
+
+    return r + 100.0 * over(1, "irc_max_um", 0.88) + 1000.0 * (over(1, "irc_max_um") + over(0, "irc_rms_um"))
 
 
 def test_point_oracles_are_the_polished_optima_and_irc_is_measured(small_schedule):
@@ -154,28 +156,32 @@ def test_schedule_rows_minimise_their_objective_over_their_cell(small_schedule, 
                 assert got <= _score(obj, cfg, cell, kd_s, kt_s, pts) + 1e-12
 
 
-def test_smoothing_pass_counts_the_interpolated_gains_half_way_to_each_neighbour(small_schedule):
+def test_smoothing_passes_count_the_interpolated_gains_half_way_to_each_neighbour(small_schedule):
     cfg, _, pts, rows_by = small_schedule
     first, _ = rows_by["balanced"]
     rows, sch = rows_by["smoothed"]
     h = 100.0  # half-way between the rows 0 g and 200 g: the edge of both cells
-    for i, nb in ((0, 1), (1, 0)):
+    # red-black, odd rows first: row 1 against row 0's first-pass gains, then row 0 against row 1's final gains
+    for i, nb_gains in ((1, (first[0]["kd"], first[0]["kt"])), (0, (rows[1]["kd"], rows[1]["kt"]))):
         row = rows[i]
         (link,) = row["links"]
-        # the neighbour's gains are those of the previous pass; the link runs the midpoint at the half-way load
-        assert link["load_g"] == h and (link["kd_nb"], link["kt_nb"]) == (first[nb]["kd"], first[nb]["kt"])
+        assert link["load_g"] == h and (link["kd_nb"], link["kt_nb"]) == nb_gains
         mid = (0.5 * (row["kd"] + link["kd_nb"]), 0.5 * (row["kt"] + link["kt_nb"]))
         assert (link["rms_um"], link["max_um"]) == pytest.approx(_irc_sim(cfg, h, *mid), rel=1e-9)
-        # the row's score is the worst of its cell and the link, re-measured by plain simulation
+
         def linked(kd, kt):
-            mid = (h, 0.5 * (kd + link["kd_nb"]), 0.5 * (kt + link["kt_nb"]))
-            return _score("balanced", cfg, row["loads_g"], kd, kt, pts, extra=[mid])
+            m = (h, 0.5 * (kd + link["kd_nb"]), 0.5 * (kt + link["kt_nb"]))
+            return _score("balanced", cfg, row["loads_g"], kd, kt, pts, extra=[m])
+
+        # the row's score is the worst of its cell and the link, re-measured by plain simulation, and no worse
+        # than the gains it started from (its previous gains among them)
         got = linked(row["kd"], row["kt"])
         assert row["score"] == pytest.approx(got, rel=1e-9)
-        # and no worse than the gains it started from (its first-pass gains among them)
         assert [first[i]["kd"], first[i]["kt"]] in row["seeds"]
         assert got <= linked(first[i]["kd"], first[i]["kt"]) + 1e-12
-    assert sch["kd"][0][0] == rows[0]["kd"] and sch["kt"][1][0] == rows[1]["kt"]
+    # after the odd pass the schedule's own half-way gains are those the last pass optimised
+    assert (sch["kd"][0][0], sch["kt"][0][0]) == (rows[0]["kd"], rows[0]["kt"])
+    assert (sch["kd"][1][0], sch["kt"][1][0]) == (rows[1]["kd"], rows[1]["kt"])
 
 
 def test_written_schedule_loads_as_a_config(small_schedule, tmp_path):
