@@ -4,16 +4,14 @@ expected to beat the best constant gains by much, so it is the yardstick for MRA
 Objectives (``OBJECTIVES``), for one scenario or the worst over a schedule row's cell of loads:
 * ``rms``: the Eq. 22 RMS (over a cell: the worst ratio RMS / RMS* of each load's own rms-oracle);
 * ``max``: the Eq. 22 MAX (over a cell: the worst ratio MAX / MAX*);
-* ``balanced``: the rms objective with the peak error held ``BALANCED_MARGIN`` (12 %) below the fixed IRC
-  design's at every load: the RMS of the best gains among those whose MAX <= 0.88 MAX_IRC (docs/method.md
-  section 4 says why this and not a symmetric compromise, and why 12 %). A violated cap costs ``_PENALTY`` per unit of
-  relative excess (1 % over costs as much as RMS 100 % over its oracle), so the search also ends somewhere
-  sensible where no gains meet it.
+* ``balanced``: in this order, never worse than the fixed IRC design in RMS or MAX at any load, the peak
+  error ``BALANCED_MARGIN`` (12 %) below IRC's as far as that allows, the smallest RMS ratio (``score``;
+  docs/method.md section 4 says why this and not a symmetric compromise, and why 12 %).
 
 Search: gains whose closed loop (the linear part of the run: plant, extra modes, delay, integrators) has a
 pole outside |z| < 1 - 1e-4, or that lie outside ``safe``, are rejected without a run; the rest are
-evaluated by the fast path (``fastsim``: exact, batched) where the scenario is LTI, then Nelder-Mead in log
-gains from the best start. A scenario the fast path refuses (noise, quantisation, a load step) is searched on
+evaluated by the fast path (``fastsim``: exact, batched) where the scenario is LTI: a start grid as one batch,
+batched local grids around the best (``LOCAL_LEVELS``), then Nelder-Mead in log gains from the best. A scenario the fast path refuses (noise, quantisation, a load step) is searched on
 its LTI part (the same scenario without them) and the best ``tick_candidates`` gains found there are
 measured by the per-tick simulation of the real scenario, with ``tick_evals`` more Nelder-Mead steps per tick
 from the best: every number reported is then measured on the real scenario. A run the fast path finds
@@ -34,10 +32,13 @@ from mrairc_rt.study.sim import Scenario, simulate
 from mrairc_rt.wiring import build
 
 OBJECTIVES = ("rms", "max", "balanced")
-#: balanced: the peak error at least this fraction below the fixed IRC design's (at every load of a cell): the
-#: 10 % of issue 9 and 2 % so that the design value does not sit on it (docs/method.md section 4)
+#: balanced: the peak error this fraction below the fixed IRC design's (at every load of a cell) is the target:
+#: the 10 % of issue 9 and 2 % so that the design value does not sit on it (docs/method.md section 4)
 BALANCED_MARGIN = 0.12
-_PENALTY = 100.0
+#: the balanced objective's order: never worse than IRC (a relative excess over IRC's MAX or RMS costs
+#: _GUARD per unit), then the peak target (_TARGET per unit of relative excess), then the RMS ratio
+_GUARD = 1000.0
+_TARGET = 100.0
 _POLE_MARGIN = 1e-4
 
 
@@ -50,19 +51,39 @@ def _unconstrained(cfg: Config) -> Config:
 
 @dataclasses.dataclass(frozen=True)
 class Refs:
-    """Per load of a cell: the rms and max normalisers and the balanced objective's MAX cap (inf = none)."""
+    """Per load of a cell: the rms and max normalisers (the oracles RMS*, MAX*) and the fixed IRC design's RMS
+    and MAX there (the balanced objective's guards; inf = none)."""
 
     rms: tuple[float, ...]
     max: tuple[float, ...]
-    cap: tuple[float, ...]
+    irc_rms: tuple[float, ...] = ()
+    irc_max: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = len(self.rms)
+        for name in ("irc_rms", "irc_max"):
+            if not getattr(self, name):
+                object.__setattr__(self, name, (math.inf,) * n)
+        if not (len(self.max) == len(self.irc_rms) == len(self.irc_max) == n):
+            raise ValueError("one reference per load")
 
     @classmethod
-    def raw(cls, n: int = 1, cap: tuple[float, ...] | None = None) -> "Refs":
-        return cls((1.0,) * n, (1.0,) * n, cap or (math.inf,) * n)
+    def raw(cls, n: int = 1) -> "Refs":
+        return cls((1.0,) * n, (1.0,) * n)
+
+    @property
+    def cap(self) -> tuple[float, ...]:
+        """The balanced objective's MAX target: ``BALANCED_MARGIN`` below IRC's."""
+        return tuple((1.0 - BALANCED_MARGIN) * m for m in self.irc_max)
 
 
 def score(objective: str, rms: np.ndarray, mx: np.ndarray, refs: Refs) -> np.ndarray:
-    """The objective of gains with these per-load metrics (last axis = the cell's loads); inf if any is."""
+    """The objective of gains with these per-load metrics (last axis = the cell's loads); inf if any is.
+
+    balanced = worst RMS/RMS* + _TARGET x (relative excess of the worst MAX over 0.88 x IRC's)
+               + _GUARD x (relative excess of MAX over IRC's + relative excess of RMS over IRC's):
+    lexicographic in effect (a 1e-3 relative excess outweighs RMS/RMS* = 1.1): no worse than IRC in either
+    index, then the peak 12 % below IRC's as far as that allows, then the smallest RMS."""
     rms = np.asarray(rms, float)
     mx = np.asarray(mx, float)
     r = np.max(rms / np.asarray(refs.rms), axis=-1)
@@ -72,8 +93,10 @@ def score(objective: str, rms: np.ndarray, mx: np.ndarray, refs: Refs) -> np.nda
     elif objective == "max":
         out = m
     elif objective == "balanced":
-        over = np.max(mx / np.asarray(refs.cap), axis=-1) - 1.0
-        out = r + _PENALTY * np.maximum(over, 0.0)
+        def over(x, ref):
+            return np.maximum(np.max(x / np.asarray(ref), axis=-1) - 1.0, 0.0)
+
+        out = r + _TARGET * over(mx, refs.cap) + _GUARD * (over(mx, refs.irc_max) + over(rms, refs.irc_rms))
     else:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     bad = ~(np.all(np.isfinite(rms), axis=-1) & np.all(np.isfinite(mx), axis=-1))
@@ -236,12 +259,14 @@ def _local_grid(kd: float, kt: float, n: int, skd: float, skt: float) -> list[tu
 
 
 def search(ev: CellEvaluator, objective: str, refs: Refs, starts, max_evals: int, xatol: float = 0.01,
-           fatol: float = 1e-6, tick_candidates: int = 4, tick_evals: int = 12, local=LOCAL_LEVELS) -> dict:
+           fatol: float = 1e-6, tick_candidates: int = 4, tick_evals: int = 12, local=LOCAL_LEVELS,
+           from_start: bool = False) -> dict:
     """The gains that minimise ``objective`` on ``ev``'s cell: ``starts`` (gain pairs evaluated as one batch, or
     a ``Starts`` already evaluated), then the batched local grids ``local`` around the best, then Nelder-Mead
     from the best. A non-LTI scenario: the search runs on its LTI part, then its best ``tick_candidates`` and
     ``tick_evals`` Nelder-Mead steps are measured per tick on the real scenario. Returns the gains, the score,
-    per-load RMS and MAX, and the evaluation counts; kd is None when no start is feasible."""
+    per-load RMS and MAX, and the evaluation counts; kd is None when no start is feasible. ``from_start``:
+    Nelder-Mead also from the best start itself (the search before the local grids), keeping the better."""
     cand, rms, mx = starts if isinstance(starts, Starts) else evaluate_starts(ev, starts)
     out = {"kd": None, "kt": None, "score": math.inf, "rms_um": None, "max_um": None, "objective": objective,
            "feasible_starts": int(len(cand))}
@@ -265,11 +290,14 @@ def search(ev: CellEvaluator, objective: str, refs: Refs, starts, max_evals: int
             c2, r2, m2 = evaluate_starts(ev, _local_grid(a, b, n, skd, skt))
             pool += [(float(v), float(x), float(y)) for v, (x, y) in zip(score(objective, r2, m2, refs), c2)
                      if math.isfinite(v)]
-    best = min(pool) if pool else (math.inf, float(cand[int(np.argmin(sc))][0]), float(cand[int(np.argmin(sc))][1]))
+    i0 = int(np.argmin(sc))
+    first = (float(sc[i0]), float(cand[i0, 0]), float(cand[i0, 1]))
+    best = min(pool) if pool else first
     if max_evals > 0 and math.isfinite(best[0]):
-        v, kd, kt, _ = _nelder_mead(cost, best[1:], max_evals, xatol, fatol)
-        if v < best[0] and cost(kd, kt) is not None:
-            best = (v, kd, kt)
+        for x0 in [best] + ([first] if from_start and first[1:] != best[1:] and math.isfinite(first[0]) else []):
+            v, kd, kt, _ = _nelder_mead(cost, x0[1:], max_evals, xatol, fatol)
+            if v < best[0] and cost(kd, kt) is not None:
+                best = (v, kd, kt)
     if not ev.lti:  # measure on the real scenario: the LTI part's best few, then a short search per tick
         order = [(a, b) for _, a, b in sorted(pool)][:max(tick_candidates - 1, 0)]
         picks = [best[1:]] + order
@@ -293,40 +321,38 @@ def irc_metrics(cfg: Config, sc: Scenario, loads_g: tuple[float, ...]) -> tuple[
     return r[0], m[0]
 
 
-def balanced_cap(irc_max_um) -> tuple[float, ...]:
-    return tuple((1.0 - BALANCED_MARGIN) * float(m) for m in np.atleast_1d(irc_max_um))
-
-
 def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle_rms_um: tuple[float, ...],
                  seeds: tuple[tuple[float, float], ...] = (), safe=None, n_grid: int = 5, max_evals: int = 60,
                  kd_range=(300.0, 15000.0), kt_range=(50.0, 800.0), objective: str = "rms",
-                 oracle_max_um: tuple[float, ...] | None = None, irc_max_um: tuple[float, ...] | None = None,
-                 links: tuple = (), local=LOCAL_LEVELS) -> dict:
+                 oracle_max_um: tuple[float, ...] | None = None, irc_rms_um: tuple[float, ...] | None = None,
+                 irc_max_um: tuple[float, ...] | None = None, links: tuple = (), local=LOCAL_LEVELS) -> dict:
     """Fixed gains that minimise the worst over ``loads_g`` (one schedule row's cell: the row's load and the
     loads half-way to its neighbours) of the objective's ratio to each load's oracle, stable for all of them
-    and inside ``safe``: ``rms`` the worst RMS / RMS*, ``max`` the worst MAX / MAX*, ``balanced`` the worst
-    RMS / RMS* with MAX below IRC's by ``BALANCED_MARGIN`` at every load. The RMS surface (Eq. 22 at the
+    and inside ``safe``: ``rms`` the worst RMS / RMS*, ``max`` the worst MAX / MAX*, ``balanced`` (``score``)
+    no worse than IRC in RMS or MAX at any load, the MAX ``BALANCED_MARGIN`` below IRC's as far as that
+    allows, then the worst RMS / RMS*. The RMS surface (Eq. 22 at the
     MAX-optimal delay of Eq. 21) is discontinuous in the gains where k* jumps, so a single load's optimum often
     sits on the edge of a cliff: 10 g off, the same gains cost 1.4x. Minimising the worst ratio keeps the row
     off the cliffs of its whole cell, and normalising by each load's own oracle keeps the heaviest load of the
-    cell (largest RMS) from dominating. ``links`` ((load, kd_nb, kt_nb, rms*, max*, irc_max), ...): the
-    half-way loads to the neighbouring rows, where the schedule runs the midpoint of this row's and the
+    cell (largest RMS) from dominating. ``links`` ((load, kd_nb, kt_nb, rms*, max*, irc_rms, irc_max), ...):
+    the half-way loads to the neighbouring rows, where the schedule runs the midpoint of this row's and the
     neighbour's gains; they join the worst case, so the row is also chosen to interpolate well. Start: the
     best of ``seeds`` (e.g. the oracle gains of the cell's loads) and a coarse grid (inside ``safe`` when
-    given), then Nelder-Mead in log gains."""
-    if len(loads_g) != len(oracle_rms_um) or not loads_g:
-        raise ValueError("one oracle RMS per load")
+    given), the batched local grids, then Nelder-Mead in log gains."""
     n = len(loads_g)
+    if len(oracle_rms_um) != n or not loads_g:
+        raise ValueError("one oracle RMS per load")
     if objective == "max" and (oracle_max_um is None or len(oracle_max_um) != n):
         raise ValueError("objective max needs one oracle MAX per load")
-    if objective == "balanced" and (irc_max_um is None or len(irc_max_um) != n):
-        raise ValueError("objective balanced needs IRC's MAX at every load")
+    if objective == "balanced" and not (irc_max_um and irc_rms_um and len(irc_max_um) == len(irc_rms_um) == n):
+        raise ValueError("objective balanced needs IRC's RMS and MAX at every load")
     links = tuple(tuple(x) for x in links)
-    cols_rms = tuple(oracle_rms_um) + tuple(x[3] for x in links)
-    cols_max = tuple(oracle_max_um or (1.0,) * n) + tuple(x[4] for x in links)
-    caps = (balanced_cap(tuple(irc_max_um) + tuple(x[5] for x in links)) if objective == "balanced"
-            else (math.inf,) * (n + len(links)))
-    refs = Refs(cols_rms, cols_max, caps)
+    inf = (math.inf,) * n
+    refs = Refs(tuple(oracle_rms_um) + tuple(x[3] for x in links),
+                tuple(oracle_max_um or (1.0,) * n) + tuple(x[4] for x in links),
+                tuple(irc_rms_um or inf) + tuple(x[5] for x in links),
+                tuple(irc_max_um or inf) + tuple(x[6] for x in links))
+    cell_refs = Refs(refs.rms[:n], refs.max[:n], refs.irc_rms[:n], refs.irc_max[:n])
     ev = CellEvaluator(cfg, Scenario(controller="irc", load_g=loads_g[0], freq_hz=freq_hz), loads_g, safe,
                        links=tuple(x[:3] for x in links))
     grid = safe_grid(safe, n_grid, n_grid) if safe is not None else _grid(kd_range, kt_range, n_grid)
@@ -337,16 +363,16 @@ def robust_gains(cfg: Config, freq_hz: float, loads_g: tuple[float, ...], oracle
     rms, mx = r["rms_um"][:n], r["max_um"][:n]
     ratios = [a / b for a, b in zip(rms, oracle_rms_um)]
     out = {"freq_hz": freq_hz, "loads_g": list(loads_g), "kd": r["kd"], "kt": r["kt"], "objective": objective,
-           "score": r["score"], "cell_score": float(score(objective, np.array(rms), np.array(mx),
-                                                          Refs(cols_rms[:n], cols_max[:n], caps[:n]))),
+           "score": r["score"], "cell_score": float(score(objective, np.array(rms), np.array(mx), cell_refs)),
            "worst_ratio": max(ratios), "ratios": ratios, "rms_um": rms, "max_um": mx,
            "oracle_rms_um": list(oracle_rms_um), "seeds": [list(x) for x in seeds], "evaluations": r["evaluations"]}
     if oracle_max_um is not None:
         out["oracle_max_um"] = list(oracle_max_um)
         out["max_ratios"] = [a / b for a, b in zip(mx, oracle_max_um)]
         out["worst_max_ratio"] = max(out["max_ratios"])
-    if objective == "balanced":
-        out["max_cap_um"] = list(caps[:n])
+    if irc_max_um is not None and irc_rms_um is not None:
+        out["irc_rms_um"], out["irc_max_um"] = list(irc_rms_um), list(irc_max_um)
+        out["max_target_um"] = list(cell_refs.cap)
     if links:
         out["links"] = [{"load_g": x[0], "kd_nb": x[1], "kt_nb": x[2], "rms_um": a, "max_um": b}
                         for x, a, b in zip(links, r["rms_um"][n:], r["max_um"][n:])]
@@ -371,21 +397,23 @@ def oracle(cfg: Config, sc: Scenario, n_grid: int = 12, kd_range=(300.0, 15000.0
     """Best fixed gains for ``sc`` (its controller field is ignored) by ``objective``. With ``safe`` (a SafeSet),
     only gains inside it are considered: the best gains that are also stable for every load of the envelope.
     ``seeds``: gains tried beside the grid (the refinement starts from the best of all). ``balanced`` first
-    finds the rms optimum (its normaliser) and IRC's MAX (its cap)."""
+    finds the rms optimum (its normaliser) and IRC's RMS and MAX (its guards and its MAX target)."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     ev = CellEvaluator(cfg, sc, (sc.load_g,), safe)
     starts = _grid(kd_range, kt_range, n_grid) + [(float(a), float(b)) for a, b in seeds]
-    kw = dict(max_evals=max_evals if refine else 0, tick_candidates=tick_candidates, tick_evals=tick_evals)
+    kw = dict(max_evals=max_evals if refine else 0, tick_candidates=tick_candidates, tick_evals=tick_evals,
+              from_start=True)
     refs, extra = Refs.raw(), {}
     if objective == "balanced":
         base = search(ev, "rms", Refs.raw(), starts, **kw)
         if base["kd"] is None:
             raise ValueError("no stable fixed gains found in the search box")
         irc_r, irc_m = irc_metrics(cfg, sc, (sc.load_g,))
-        refs = Refs((base["rms_um"][0],), (1.0,), balanced_cap(irc_m))
+        refs = Refs((base["rms_um"][0],), (1.0,), (float(irc_r[0]),), (float(irc_m[0]),))
         starts = starts + [(base["kd"], base["kt"])]
-        extra = {"rms_oracle_um": base["rms_um"][0], "irc_max_um": float(irc_m[0]), "max_cap_um": refs.cap[0]}
+        extra = {"rms_oracle_um": base["rms_um"][0], "irc_rms_um": float(irc_r[0]), "irc_max_um": float(irc_m[0]),
+                 "max_target_um": refs.cap[0]}
     r = search(ev, objective, refs, starts, **kw)
     if r["kd"] is None:
         raise ValueError("no stable fixed gains found in the search box")
@@ -456,8 +484,8 @@ def add_arguments(p) -> None:
     p.add_argument("--offset-um", type=_nonneg("--offset-um"), default=10.0, help="(default %(default)s)")
     p.add_argument("--duration-s", type=_positive("--duration-s"), default=1.0, help="(default %(default)s)")
     p.add_argument("--objective", choices=OBJECTIVES, default="rms",
-                   help="what the best gains minimise: rms, max, or balanced = the RMS with MAX held 12 %% below "
-                        "IRC's (default %(default)s)")
+                   help="what the best gains minimise: rms, max, or balanced = never worse than IRC, the MAX 12 %% "
+                        "below IRC's as far as that allows, then the RMS (default %(default)s)")
     p.add_argument("--safe", action="store_true",
                    help="only gains inside the set that is stable for every load of the envelope")
     p.add_argument("--front", action="store_true",

@@ -33,6 +33,7 @@ LABELS = {"irc": "IRC", "mrairc": "MRAIRC (default: MMST)", "mrairc-mit": "MRAIR
 def _matplotlib():
     try:
         import matplotlib  # noqa: PLC0415
+        import matplotlib.ticker  # noqa: PLC0415, F401
 
         from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
         from matplotlib.figure import Figure  # noqa: PLC0415
@@ -336,9 +337,10 @@ def _plot_fronts(mpl, res: dict, path: Path) -> Path:
             if (f, g) == PAPER_POINT[:2]:
                 a.plot([PAPER_POINT[2]], [PAPER_POINT[3]], "X", color="tab:purple", ms=9, mec="k", mew=0.5,
                        label="paper's MRAIRC (simulation, Fig. 7)", zorder=6)
-            a.set_xscale("log")
-            a.set_yscale("log")
-            a.grid(True, which="both", alpha=0.25)
+            locator = mpl[0].ticker.MaxNLocator
+            a.xaxis.set_major_locator(locator(4))
+            a.yaxis.set_major_locator(locator(4))
+            a.grid(True, alpha=0.25)
             a.tick_params(labelsize=7)
             a.set_title(f"{f:g} Hz / {g:g} g", fontsize=9)
             if i == len(freqs) - 1:
@@ -349,11 +351,11 @@ def _plot_fronts(mpl, res: dict, path: Path) -> Path:
     for a in axes.ravel():
         for h, lab in zip(*a.get_legend_handles_labels()):
             entries.setdefault(lab, h)
+    fig.suptitle("Peak (MAX) vs RMS error: the front of fixed gains inside the all-load stable set, per cell",
+                 y=0.995, fontsize=11)
     fig.legend(list(entries.values()), list(entries), loc="upper center", ncol=4, fontsize=8, frameon=False,
-               bbox_to_anchor=(0.5, 0.985))
-    fig.suptitle("Peak (MAX) vs RMS error of every fixed gain pair inside the all-load stable set, per cell",
-                 y=0.935, fontsize=11)
-    return _save(fig, path, rect=(0.0, 0.0, 1.0, 0.92))
+               bbox_to_anchor=(0.5, 0.965))
+    return _save(fig, path, rect=(0.0, 0.0, 1.0, 0.9))
 
 
 def write_plots(cfg: Config, res: dict, out_dir) -> list[Path]:
