@@ -92,14 +92,16 @@ def _oracle_cell(args):
 
     cfg = Config.model_validate(cfg_dict)
     sc = Scenario(controller="irc", load_g=g, freq_hz=f)
-    out = oracle(cfg, sc, seeds=schedule_seeds(cfg, sc))
-    mo = oracle(cfg, sc, objective="max")
+    variants = {name: _schedule_variant(cfg, name) for name in SCHEDULE_VARIANTS}
+    # the shipped schedules' own gains for the cell as extra starts: the yardstick is never worse than them
+    seeds = schedule_seeds(cfg, sc) + tuple(s for c in variants.values() if c is not None for s in schedule_seeds(c, sc))
+    out = oracle(cfg, sc, seeds=seeds)
+    mo = oracle(cfg, sc, objective="max", seeds=seeds)
     out["max_oracle"] = {k: mo[k] for k in ("kd", "kt", "rms_um", "max_um")}
     fr = front(cfg, sc, n_kd=front_grid[0], n_kt=front_grid[1], optima=False)
     out["front"] = [{k: p[k] for k in ("kd", "kt", "max_um", "rms_um")} for p in fr["front"]]
     out["schedules"] = {}
-    for name in SCHEDULE_VARIANTS:
-        c = _schedule_variant(cfg, name)
+    for name, c in variants.items():
         if c is not None:
             s, _ = simulate(c, Scenario(controller="mrairc", load_g=g, freq_hz=f))
             out["schedules"][name] = {k: s[k] for k in ("stable", "max_um", "rms_um", "kd_final", "kt_final")}
@@ -264,8 +266,11 @@ def to_markdown(res: dict) -> str:
         names = [n for n in SCHEDULE_VARIANTS if any(n in o.get("schedules", {}) for o in ora.values())]
         lines += ["", "## Against the best fixed gains (oracles)", "",
                   "RMS (MAX) in um. `rms-oracle` = the fixed gains of smallest RMS for the cell (numerical search "
-                  "by the fast path over any gains stable on the cell's plant: a 12 x 12 grid and the schedule's "
-                  "gains for the cell, then Nelder-Mead); `max-oracle` = the same search for the smallest MAX. "
+                  "by the fast path over any gains stable on the cell's plant: a 12 x 12 grid and the three shipped "
+                  "schedules' gains for the cell, local grids around the best, then Nelder-Mead); `max-oracle` = "
+                  "the same "
+                  "search for the smallest MAX. The figure fig9_fronts.png shows, per cell, the front of a 30 x 24 "
+                  "grid of fixed gains inside the all-load stable set with these points. "
                   "`mrairc` is the default (balanced) schedule; "
                   + ", ".join(f"`{n} sched.` the MMST law with configs/{SCHEDULE_VARIANTS[n]}" for n in names)
                   + ". RMS ratio = mrairc's RMS / the rms-oracle's, MAX ratio = mrairc's MAX / the max-oracle's.", "",

@@ -40,11 +40,16 @@ def test_pareto_is_the_non_dominated_set():
 
 def test_score_definitions():
     rms, mx = np.array([[0.02, 0.03]]), np.array([[0.06, 0.05]])
-    refs = Refs((0.01, 0.02), (0.03, 0.05), (0.07, 0.04))
+    refs = Refs((0.01, 0.02), (0.03, 0.05), (0.05, 0.05), (0.08, 0.0455))
+    assert refs.cap == pytest.approx((0.88 * 0.08, 0.88 * 0.0455))
     assert score("rms", rms, mx, refs)[0] == pytest.approx(2.0)
     assert score("max", rms, mx, refs)[0] == pytest.approx(2.0)
-    assert score("balanced", rms, mx, refs)[0] == pytest.approx(2.0 + 100.0 * (0.05 / 0.04 - 1.0))
-    assert score("balanced", rms, np.array([[0.06, 0.03]]), refs)[0] == pytest.approx(2.0)  # under the caps
+    # RMS ratio 2, MAX over the 12 % target by 0.05 / 0.04004 - 1, over IRC's own MAX by 0.05 / 0.0455 - 1
+    want = 2.0 + 100.0 * (0.05 / (0.88 * 0.0455) - 1.0) + 1000.0 * (0.05 / 0.0455 - 1.0)
+    assert score("balanced", rms, mx, refs)[0] == pytest.approx(want)
+    assert score("balanced", rms, np.array([[0.06, 0.03]]), refs)[0] == pytest.approx(2.0)  # under both targets
+    assert score("balanced", np.array([[0.02, 0.06]]), np.array([[0.06, 0.03]]), refs)[0] == pytest.approx(
+        3.0 + 1000.0 * (0.06 / 0.05 - 1.0))  # RMS worse than IRC's
     assert score("rms", np.array([[math.inf, 0.01]]), mx, refs)[0] == math.inf
     with pytest.raises(ValueError, match="objective"):
         score("mean", rms, mx, refs)
@@ -65,15 +70,17 @@ def test_each_objective_reports_what_simulation_measures_at_its_gains(optima):
     assert optima["rms"]["rms_um"] <= optima["max"]["rms_um"]
 
 
-def test_balanced_holds_the_peak_below_irc_and_is_the_best_rms_so_held(optima):
+def test_balanced_is_no_worse_than_irc_and_holds_the_peak_below_it(optima):
     b = optima["balanced"]
     d = build(CFG).design
     irc = _sim(d.kd, d.kt)
-    assert b["irc_max_um"] == pytest.approx(irc["max_um"], rel=1e-9)
-    assert b["max_cap_um"] == pytest.approx((1 - BALANCED_MARGIN) * irc["max_um"])
-    assert b["max_um"] <= b["max_cap_um"] * (1 + 1e-9)
+    assert (b["irc_rms_um"], b["irc_max_um"]) == (pytest.approx(irc["rms_um"], rel=1e-9),
+                                                  pytest.approx(irc["max_um"], rel=1e-9))
+    assert b["max_target_um"] == pytest.approx((1 - BALANCED_MARGIN) * irc["max_um"])
+    # at 10 Hz / 800 g the fixed gains can beat IRC in both indexes by far (docs/results.md): they do
+    assert b["max_um"] <= b["max_target_um"] * (1 + 1e-9) and b["rms_um"] <= irc["rms_um"]
     assert b["rms_um"] >= optima["rms"]["rms_um"] - 1e-15
-    if optima["rms"]["max_um"] <= b["max_cap_um"]:  # the rms optimum already meets the cap: the same RMS
+    if optima["rms"]["max_um"] <= b["max_target_um"]:  # the rms optimum already meets the target: the same RMS
         assert b["rms_um"] == pytest.approx(optima["rms"]["rms_um"], rel=1e-6)
 
 
