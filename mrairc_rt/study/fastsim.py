@@ -22,9 +22,7 @@ and only where that run is linear and time-invariant. What is and is not LTI, pr
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -260,6 +258,6 @@ def evaluate_or_simulate(cfg: Config, sc: Scenario, built=None) -> dict:
     except NotLti:
         from mrairc_rt.study.sim import simulate  # noqa: PLC0415
 
-        s, _ = simulate(cfg, dataclasses.replace(sc), built)
+        s, _ = simulate(cfg, sc, built)
         s["fast_path"] = False
         return s

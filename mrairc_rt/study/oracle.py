@@ -29,7 +29,6 @@ from scipy.optimize import minimize
 from mrairc_rt.config import Config
 from mrairc_rt.study.fastsim import OK, REJECTED, SATURATED, FixedGainEvaluator, built_for
 from mrairc_rt.study.sim import Scenario, simulate
-from mrairc_rt.wiring import build
 
 OBJECTIVES = ("rms", "max", "balanced")
 #: balanced: the peak error this fraction below the fixed IRC design's (at every load of a cell) is the target:

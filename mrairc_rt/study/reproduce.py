@@ -145,8 +145,17 @@ def _run(cfg: Config, sc: Scenario, built) -> dict:
 
 
 def reproduce(cfg: Config, quiet: bool = False, scan_s: float = 1.0, with_oracle: bool = False) -> dict:
-    t0 = time.perf_counter()
     started = start_grid_oracle(cfg) if with_oracle else None  # the oracles run while the grid is simulated
+    try:
+        return _reproduce(cfg, quiet, scan_s, started)
+    finally:
+        if started is not None:
+            started[0].shutdown(cancel_futures=True)
+
+
+def _reproduce(cfg: Config, quiet: bool, scan_s: float, started) -> dict:
+    t0 = time.perf_counter()
+    with_oracle = started is not None
     built = build(cfg)
     grid_jobs = [(f, g, c) for f in FREQS_HZ for g in LOADS_G for c in CONTROLLERS]
     n = len(grid_jobs) + 4
