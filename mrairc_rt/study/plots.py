@@ -17,6 +17,7 @@ from mrairc_rt.plant.models import freq_response, measure_peak
 from mrairc_rt.wiring import build
 from mrairc_rt.config import Config
 from mrairc_rt.study.sim import Scenario, simulate
+from mrairc_rt.study.bode import write_bode_closed_loop
 
 FIGSIZE = (9.0, 6.0)
 DPI = 120
@@ -359,7 +360,8 @@ def _plot_fronts(mpl, res: dict, path: Path) -> Path:
 
 
 def write_plots(cfg: Config, res: dict, out_dir) -> list[Path]:
-    """Write bode_presets.png, fig6_convergence.png, fig7_raster_1000g.png and fig9_grid.png into
+    """Write bode_presets.png, bode_closed_loop.png (IRC vs MRAIRC closed loops per load, ``study.bode``),
+    fig6_convergence.png, fig7_raster_1000g.png and fig9_grid.png into
     ``out_dir`` (created if needed), and with the oracles of ``reproduce --oracle`` (their fronts)
     fig9_fronts.png; returns their paths. ``res`` is a ``reproduce()`` result."""
     mpl = _matplotlib()
@@ -367,6 +369,7 @@ def write_plots(cfg: Config, res: dict, out_dir) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [
         _plot_bode(mpl, cfg, out / "bode_presets.png"),
+        write_bode_closed_loop(cfg, out / "bode_closed_loop.png"),
         _plot_fig6(mpl, cfg, res, out / "fig6_convergence.png"),
         _plot_fig7(mpl, cfg, out / "fig7_raster_1000g.png"),
         _plot_fig9(mpl, res, out / "fig9_grid.png"),

@@ -13,7 +13,7 @@ from mrairc_rt.study.plots import write_plots  # noqa: E402
 from mrairc_rt.study.reproduce import reproduce  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-NAMES = ("bode_presets.png", "fig6_convergence.png", "fig7_raster_1000g.png", "fig9_grid.png")
+NAMES = ("bode_presets.png", "bode_closed_loop.png", "fig6_convergence.png", "fig7_raster_1000g.png", "fig9_grid.png")
 
 
 @pytest.fixture(scope="module")
