@@ -8,8 +8,9 @@ Any other transition raises ``LifecycleError``. ``read()`` / ``write()`` are the
 
 Capabilities: a driver declares what it can do beyond read/write in ``capabilities`` (a frozenset of the
 ``CAP_*`` names below), and the service asks for a capability by name, never by probing attributes or
-branching on the driver's name. The optional methods (``set_load``, ``applied_drive_v``, ``true_load_g``)
-raise ``CapabilityError`` unless the capability is declared.
+branching on the driver's name. The optional methods (``set_load``, ``applied_drive_v``, ``true_load_g``,
+``inject_fault``, ``arm_watchdog``/``disarm_watchdog``) raise ``CapabilityError`` unless the capability is
+declared.
 
 Axes: ``axes`` names the SISO channels a driver serves (``("y",)``: one axis). ``read``/``write`` act on the
 first; a multi-axis driver adds ``read_axes(out)`` / ``write_axes(us)`` over all of them in one call, and
@@ -33,13 +34,27 @@ class CapabilityError(RuntimeError):
     """A driver was asked for something it does not declare in ``capabilities``."""
 
 
+class WatchdogExpired(RuntimeError):
+    """``read()`` after the output watchdog expired: no write came for longer than its timeout, so the output
+    went to the safe value (and stays there until this has been raised: the report is the acknowledgement)."""
+
+    #: how the loop names the fault (service/cycle.py reads it from any exception that has it)
+    fault_cause = "watchdog"
+
+
 #: the load of the (emulated) stage can be changed live: ``set_load(load_g)``
 CAP_SETTABLE_LOAD = "settable_load"
 #: the drive being applied over the present sample can be read back: ``applied_drive_v()``
 CAP_APPLIED_DRIVE = "applied_drive"
 #: the stage's actual load is known (an emulator): ``true_load_g()``
 CAP_TRUE_LOAD = "true_load"
-CAPABILITIES = (CAP_SETTABLE_LOAD, CAP_APPLIED_DRIVE, CAP_TRUE_LOAD)
+#: sensor/actuator faults can be injected (an emulator): ``inject_fault(kind, duration_s, value)``, the kinds in
+#: ``injection_kinds`` (hal/inject.py)
+CAP_FAULT_INJECTION = "fault_injection"
+#: an output watchdog: ``arm_watchdog(timeout_ms)``; no write for that long and the output goes to the safe value,
+#: reported by the next ``read()`` raising ``WatchdogExpired``
+CAP_WATCHDOG = "watchdog"
+CAPABILITIES = (CAP_SETTABLE_LOAD, CAP_APPLIED_DRIVE, CAP_TRUE_LOAD, CAP_FAULT_INJECTION, CAP_WATCHDOG)
 
 
 class State(enum.Enum):
@@ -150,6 +165,22 @@ class HardwareInterface:
     def true_load_g(self) -> float:
         """CAP_TRUE_LOAD: the stage's actual load, g."""
         raise self._refuse(CAP_TRUE_LOAD, "true_load_g")
+
+    #: CAP_FAULT_INJECTION: the kinds this driver can inject (a subset of ``hal.inject.KINDS``)
+    injection_kinds: tuple[str, ...] = ()
+
+    def inject_fault(self, kind: str, duration_s: float, value: float | None = None) -> dict:
+        """CAP_FAULT_INJECTION: inject a fault of ``kind`` from the next read/write on, for ``duration_s`` of plant
+        time (between ticks; replaces an injection in progress). Returns what was injected (``hal.inject``)."""
+        raise self._refuse(CAP_FAULT_INJECTION, "inject_fault")
+
+    def arm_watchdog(self, timeout_ms: float) -> None:
+        """CAP_WATCHDOG: arm the output watchdog (from now: no write for ``timeout_ms`` -> safe output)."""
+        raise self._refuse(CAP_WATCHDOG, "arm_watchdog")
+
+    def disarm_watchdog(self) -> None:
+        """CAP_WATCHDOG: disarm it (a clean stop, after the safe state)."""
+        raise self._refuse(CAP_WATCHDOG, "disarm_watchdog")
 
     # introspection --------------------------------------------------------------------------------------
     def info(self) -> dict:

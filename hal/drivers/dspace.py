@@ -13,12 +13,20 @@ Boards (``BoardTransport``):
 * ``EmulatedBoard`` ("emulated"): wired to a ``hal.drivers.sil.SilStage`` so the whole driver code path runs without
   hardware. The board converts DAC code -> volts -> stage and stage y -> ADC code, so it quantises
   inherently (the stage's own ``quantize`` is forced off). In lockstep timing each DAC write advances the
-  plant one sample (with the stage's compute delay). It passes ``set_load`` through.
+  plant one sample (with the stage's compute delay). It passes ``set_load`` through, and the SIL's fault
+  injection (every kind but ``nan``: an ADC only produces codes) and output watchdog.
+* ``ShmBoard`` ("shm"): the registers of a board emulator running in a process of its own (``mrairc-rt emulator``,
+  ``hal/shm.py``), in shared memory, so that the board outlives the daemon: its output watchdog puts the output
+  at the safe value when the daemon dies. Wallclock timing; ``watchdog`` and ``applied_drive``.
 * ``MicroLabBoxBoard`` ("microlabbox"): the real board. This stub has no real transport: ``open()`` (hence
   ``configure()``) always fails with a message saying what to install, or to use ``board: emulated``.
 
 Lifecycle: configure opens the board, activate/deactivate start/stop its I/O, close closes it,
 ``safe_state()`` writes the safe value's code at once (``hold_dac_code``: out of the tick cycle).
+
+Watchdog on the real MicroLabBox (docs/faults.md, "Watchdog"): this stub has no transport, so nothing here arms
+one; the board-side model has to implement it (a heartbeat the host increments, a counter in the model's own task
+that switches the DAC block's input to the safe value when the heartbeat stops changing).
 
 RT path: ``DspaceDriver.read``/``write`` and the boards' ``read_adc_code``/``write_dac_code`` (ints and
 floats only: no logging, pydantic or numpy). Everything else is configure-time code.
@@ -29,13 +37,18 @@ from __future__ import annotations
 import importlib.util
 import operator
 import os
+import time
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hal.base import CAP_APPLIED_DRIVE, CAP_SETTABLE_LOAD, CAP_TRUE_LOAD, HardwareInterface, LifecycleError
+from hal import shm
+from hal.base import (CAP_APPLIED_DRIVE, CAP_FAULT_INJECTION, CAP_SETTABLE_LOAD, CAP_TRUE_LOAD, CAP_WATCHDOG,
+                      HardwareInterface, LifecycleError, WatchdogExpired)
 from hal.converters import ChainSpec, ConverterChain
 from hal.drivers.sil import SilStage
+from hal.inject import KINDS
+from hal.shm import ADC_CODE, DAC_CODE, EMU_NOW_NS, WD_TRIPS, WRITE_NS, WRITES
 from hal.registry import DriverSpec, register
 
 #: MicroLabBox analog I/O channel counts (16-bit DAC outputs, 16-bit ADC inputs), numbered from 1.
@@ -55,9 +68,13 @@ class DspaceSettings(BaseModel):
     """``hal.dspace``: which board and which channels (the emulated board's stage is ``hal.sil``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    board: Literal["emulated", "microlabbox"] = "emulated"
+    board: Literal["emulated", "microlabbox", "shm"] = "emulated"
     dac_channel: int = Field(1, ge=1, le=N_DAC_CHANNELS)
     adc_channel: int = Field(1, ge=1, le=N_ADC_CHANNELS)
+    #: board ``shm``: the registers' name (``/dev/shm/<name>``) or an absolute path; ``mrairc-rt emulator`` serves it
+    shm_name: str = Field(shm.DEFAULT_NAME, min_length=1, max_length=255)
+    #: board ``shm``: a read fails when the emulator's heartbeat is older than this
+    shm_stale_ms: float = Field(500.0, gt=0, le=60000)
 
 
 class BoardTransport:
@@ -105,7 +122,9 @@ class EmulatedBoard(BoardTransport):
 
     name = "emulated"
 
-    capabilities = frozenset({CAP_SETTABLE_LOAD, CAP_APPLIED_DRIVE, CAP_TRUE_LOAD})
+    capabilities = frozenset({CAP_SETTABLE_LOAD, CAP_APPLIED_DRIVE, CAP_TRUE_LOAD, CAP_FAULT_INJECTION, CAP_WATCHDOG})
+    #: an ADC produces integer codes: a NaN reading cannot happen on a board
+    injection_kinds = tuple(k for k in KINDS if k != "nan")
 
     def __init__(self, chain: ChainSpec, dac_channel: int, adc_channel: int, ts_s: float, plant,
                  sil_kwargs: dict | None = None) -> None:
@@ -113,6 +132,7 @@ class EmulatedBoard(BoardTransport):
         kw["chain"] = chain
         kw["quantize"] = False  # the board quantises: it only sees codes
         kw.setdefault("timing", "lockstep")
+        kw["injection_kinds"] = self.injection_kinds
         self.sil = SilStage(plant, ts_s, **kw)
         self.lockstep = self.sil.lockstep
         self._chain = ConverterChain(chain)  # the board's own converters (their counters are not the driver's)
@@ -176,11 +196,146 @@ class EmulatedBoard(BoardTransport):
     def true_load_g(self) -> float:
         return self.sil.load_g
 
+    def inject_fault(self, kind: str, duration_s: float, value: float | None = None) -> dict:
+        return self.sil.inject_fault(kind, duration_s, value)
+
+    def arm_watchdog(self, timeout_ms: float) -> None:
+        self.sil.arm_watchdog(timeout_ms)
+
+    def disarm_watchdog(self) -> None:
+        self.sil.disarm_watchdog()
+
     def info(self) -> dict:
         s = self.sil
+        si = s.info()
         return {"board": self.name, "timing": s.timing, "load_g": s.load_g, "u_applied_v": s.u_applied_v,
                 "periods_advanced": s.periods_advanced, "skipped_periods": s.skipped_periods,
-                "dac_writes": self.dac_writes, "adc_reads": self.adc_reads}
+                "dac_writes": self.dac_writes, "adc_reads": self.adc_reads, "injection": si["injection"],
+                "watchdog": si["watchdog"]}
+
+
+class ShmBoard(BoardTransport):
+    """A board emulator in another process, through its registers in shared memory (``hal/shm.py``). The
+    emulator must be running (``mrairc-rt emulator``); ``open`` checks its heartbeat. Per tick: ``write_dac_code``
+    stores the code, the write count and the time (the watchdog's feed); ``read_adc_code`` reports a watchdog expiry
+    (``WatchdogExpired``, which acknowledges it) or a stopped emulator, else returns the ADC register."""
+
+    name = "shm"
+    capabilities = frozenset({CAP_APPLIED_DRIVE, CAP_WATCHDOG})
+
+    def __init__(self, chain: ChainSpec, dac_channel: int, adc_channel: int, shm_name: str = shm.DEFAULT_NAME,
+                 safe_u_v: float = 0.0, stale_ms: float = 500.0, clock_ns=time.monotonic_ns) -> None:
+        self.path = shm.board_path(shm_name)
+        self._chain = ConverterChain(chain)
+        self.dac_channel = dac_channel
+        self.adc_channel = adc_channel
+        self.safe_code = self._chain.u_v_to_dac_code(safe_u_v)
+        self.stale_ns = int(stale_ms * 1e6)
+        self.clock_ns = clock_ns
+        self.regs: shm.Registers | None = None
+        self._q = None
+        self._writes = 0
+        self._ack = 0
+        self.watchdog_ms: float | None = None
+        self.watchdog_reports = 0
+
+    def open(self) -> None:
+        try:
+            regs = shm.Registers.attach(self.path)
+        except shm.BoardError as e:
+            raise BoardUnavailableError(str(e)) from None
+        q = regs.q
+        age_ms = (self.clock_ns() - q[shm.EMU_NOW_NS]) * 1e-6
+        pid = q[shm.EMU_PID]
+        if q[shm.EMU_STATE] != shm.RUNNING or not shm.pid_alive(pid) or age_ms * 1e6 > self.stale_ns:
+            state = {shm.RUNNING: "running", shm.STOPPED: "stopped"}.get(q[shm.EMU_STATE], "unknown")
+            regs.close()
+            raise BoardUnavailableError(f"the board emulator at {self.path} is not running (pid {pid}, state "
+                                        f"{state}, heartbeat {age_ms:.0f} ms old): start one with "
+                                        f"`mrairc-rt emulator --config FILE`")
+        other = q[shm.DRIVER_PID]
+        if other and other != os.getpid() and shm.pid_alive(other):
+            regs.close()
+            raise BoardUnavailableError(f"the board at {self.path} is in use by another driver (pid {other})")
+        self.regs, self._q = regs, q
+        q[shm.WD_TIMEOUT_NS] = 0
+        q[shm.SAFE_CODE] = self.safe_code
+        q[shm.WD_ACK] = q[shm.WD_TRIPS]  # expiries of a previous session are not ours to report
+        self._ack = q[shm.WD_TRIPS]
+        self._writes = q[shm.WRITES]
+        q[shm.DRIVER_PID] = os.getpid()
+
+    def stop(self) -> None:
+        self.disarm_watchdog()
+
+    def close(self) -> None:
+        regs, self.regs, self._q = self.regs, None, None
+        if regs is not None:
+            regs.q[shm.WD_TIMEOUT_NS] = 0
+            regs.q[shm.DRIVER_PID] = 0
+            regs.close()
+
+    # ---- RT path -----------------------------------------------------------------------------------
+    def write_dac_code(self, channel: int, code: int) -> None:
+        """RT path: the DAC register, then the write count and time (the watchdog's feed)."""
+        if channel != self.dac_channel:
+            raise ValueError(f"DAC channel {channel} is not wired (the amplifier is on {self.dac_channel})")
+        q = self._q
+        q[DAC_CODE] = code
+        w = self._writes + 1
+        self._writes = w
+        q[WRITES] = w
+        q[WRITE_NS] = self.clock_ns()
+
+    def read_adc_code(self, channel: int) -> int:
+        """RT path: a watchdog expiry or a stopped emulator raises; else the ADC register."""
+        if channel != self.adc_channel:
+            raise ValueError(f"ADC channel {channel} is not wired (the sensor is on {self.adc_channel})")
+        q = self._q
+        if q[WD_TRIPS] != self._ack:  # an expiry not reported yet
+            self._report_expiry()
+        if self.clock_ns() - q[EMU_NOW_NS] > self.stale_ns:
+            raise BoardUnavailableError(f"the board emulator at {self.path} stopped: no heartbeat for "
+                                        f"{(self.clock_ns() - q[EMU_NOW_NS]) * 1e-6:.0f} ms")
+        return q[ADC_CODE]
+
+    # ---- out of cycle -------------------------------------------------------------------------------
+    def _report_expiry(self) -> None:
+        q = self._q
+        trips = q[shm.WD_TRIPS]
+        self._ack = trips
+        q[shm.WD_ACK] = trips  # acknowledged: the output follows the DAC again
+        self.watchdog_reports += 1
+        raise WatchdogExpired(f"output watchdog expired on the board: no write for "
+                              f"{q[shm.WD_TRIP_GAP_NS] * 1e-6:.4g} ms (timeout {q[shm.WD_TIMEOUT_NS] * 1e-6:g} ms); "
+                              f"the output went to the safe value")
+
+    def arm_watchdog(self, timeout_ms: float) -> None:
+        if not (isinstance(timeout_ms, (int, float)) and 0.0 < timeout_ms <= 60_000.0):
+            raise ValueError(f"watchdog timeout_ms must be > 0 and <= 60000, got {timeout_ms!r}")
+        q = self._q
+        q[shm.WRITE_NS] = self.clock_ns()  # the timeout counts from now
+        q[shm.WD_TIMEOUT_NS] = int(round(timeout_ms * 1e6))
+        self.watchdog_ms = float(timeout_ms)
+
+    def disarm_watchdog(self) -> None:
+        if self._q is not None:
+            self._q[shm.WD_TIMEOUT_NS] = 0
+        self.watchdog_ms = None
+
+    def applied_drive_v(self) -> float:
+        return self._chain.dac_code_to_u_v(self._q[shm.APPLIED_CODE])
+
+    def info(self) -> dict:
+        d = {"board": self.name, "timing": "wallclock", "path": str(self.path), "dac_writes": self._writes,
+             "watchdog": {"armed": self.watchdog_ms is not None, "timeout_ms": self.watchdog_ms,
+                          "reports": self.watchdog_reports}}
+        if self._q is not None:
+            s = self.regs.snapshot()
+            d.update(emulator_pid=s["emu_pid"], emulator_ticks=s["emu_ticks"], applied_code=s["applied_code"],
+                     u_applied_v=s["u_applied_v"], plant_periods=s["plant_periods"])
+            d["watchdog"].update(trips=s["wd_trips"], last_gap_ms=s["wd_trip_gap_ns"] * 1e-6 if s["wd_trips"] else None)
+        return d
 
 
 class MicroLabBoxBoard(BoardTransport):
@@ -247,6 +402,7 @@ class DspaceDriver(HardwareInterface):
         self.adc_channel = adc_channel
         self.lockstep = bool(board.lockstep)
         self.capabilities = frozenset(board.capabilities)
+        self.injection_kinds = tuple(getattr(board, "injection_kinds", ()))
         self.last_dac_code: int | None = None
         # bound once: one attribute lookup fewer per tick
         self._write_dac = board.write_dac_code
@@ -267,6 +423,21 @@ class DspaceDriver(HardwareInterface):
         if CAP_TRUE_LOAD not in self.capabilities:
             raise self._refuse(CAP_TRUE_LOAD, f"true_load_g on board '{self.board.name}'")
         return self.board.true_load_g()
+
+    def inject_fault(self, kind: str, duration_s: float, value: float | None = None) -> dict:
+        if CAP_FAULT_INJECTION not in self.capabilities:
+            raise self._refuse(CAP_FAULT_INJECTION, f"inject_fault on board '{self.board.name}'")
+        return self.board.inject_fault(kind, duration_s, value)
+
+    def arm_watchdog(self, timeout_ms: float) -> None:
+        if CAP_WATCHDOG not in self.capabilities:
+            raise self._refuse(CAP_WATCHDOG, f"arm_watchdog on board '{self.board.name}'")
+        self.board.arm_watchdog(timeout_ms)
+
+    def disarm_watchdog(self) -> None:
+        if CAP_WATCHDOG not in self.capabilities:
+            raise self._refuse(CAP_WATCHDOG, f"disarm_watchdog on board '{self.board.name}'")
+        self.board.disarm_watchdog()
 
     # ---- lifecycle hooks --------------------------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -330,8 +501,10 @@ def build(settings: DspaceSettings, ctx) -> DspaceDriver:
         sil = ctx.sections.get("sil")
         kw = {"compute_delay_samples": ctx.compute_delay_samples, "safe_u_v": ctx.safe_u_v}
         if sil is not None:
-            kw.update(timing=sil.timing, initial_u_v=sil.initial_u_v)
+            kw.update(timing=sil.timing, initial_u_v=sil.initial_u_v, inject=sil.inject, inject_seed=sil.seed)
         board: BoardTransport = EmulatedBoard(ctx.chain, dac, adc, ctx.ts_s, ctx.make_plant(), kw)
+    elif settings.board == "shm":
+        board = ShmBoard(ctx.chain, dac, adc, settings.shm_name, ctx.safe_u_v, settings.shm_stale_ms)
     else:
         board = MicroLabBoxBoard(dac, adc)
     return DspaceDriver(board, ctx.chain, ts_s=ctx.ts_s, safe_u_v=ctx.safe_u_v, dac_channel=dac, adc_channel=adc)

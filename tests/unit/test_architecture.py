@@ -36,7 +36,10 @@ MUST_BE_MARKED = {
     "mrairc_rt/plant/emulator.py": {"PiezoStage.step", "PiezoStage.measure"},
     "hal/drivers/sil.py": {"SilStage.read", "SilStage.write"},
     "hal/drivers/dspace.py": {"DspaceDriver.read", "DspaceDriver.write", "EmulatedBoard.read_adc_code",
-                              "EmulatedBoard.write_dac_code"},
+                              "EmulatedBoard.write_dac_code", "ShmBoard.read_adc_code", "ShmBoard.write_dac_code"},
+    "hal/inject.py": {"Injector._m_arm", "Injector._m_nan", "Injector._m_stuck", "Injector._m_clip",
+                      "Injector._m_dropout", "Injector._m_noise", "Injector._s_disconnect"},
+    "hal/shm.py": {"BoardEmulator.wake"},
     "hal/converters.py": {"ConverterChain.clamp_u_v"},
 }
 

@@ -332,3 +332,34 @@ def test_build_hal_dspace_emulated():
     assert abs(y - k * dac_code(40.0) * 100.0 / FULL) <= 100.0 / FULL
     d.deactivate()
     d.close()
+
+
+def test_emulated_board_watchdog_reports_through_the_driver_read():
+    from hal.base import CAP_WATCHDOG, WatchdogExpired
+
+    d = from_settings({"board": "emulated"}, initial_u_v=20.0)
+    assert CAP_WATCHDOG in d.capabilities
+    d.configure()
+    d.activate()
+    t = [10**12]
+    d.board.sil._now_ns = lambda: t[0]
+    d.arm_watchdog(1.0)
+    t[0] += 500_000
+    d.read()
+    d.write(20.0)
+    t[0] += 1_000_001
+    with pytest.raises(WatchdogExpired, match="timeout 1 ms"):
+        d.read()
+    assert d.board.sil.u_applied_v == 0.0 and d.info()["board_info"]["watchdog"]["trips"] == 1
+    d.deactivate()  # disarmed
+    assert d.info()["board_info"]["watchdog"]["armed"] is False
+
+
+def test_shm_board_settings_and_capabilities_before_open(tmp_path):
+    from hal.base import CAP_WATCHDOG
+
+    d = from_settings({"board": "shm", "shm_name": str(tmp_path / "b")})
+    assert d.capabilities == {CAP_WATCHDOG, "applied_drive"} and d.lockstep is False
+    with pytest.raises(BoardUnavailableError, match="no board emulator at"):
+        d.configure()
+    assert d.state is State.UNCONFIGURED

@@ -422,3 +422,98 @@ def test_load_outside_range_raises(load):
         LoadRule().model(load)
     with pytest.raises(ValueError):
         sil_stage(load_g=load)
+
+
+# ---- output watchdog ----------------------------------------------------------------------------------------
+
+class FakeNs:
+    """A CLOCK_MONOTONIC stand-in: the test sets ``t``."""
+
+    def __init__(self, t: int = 1_000_000_000) -> None:
+        self.t = t
+
+    def __call__(self) -> int:
+        return self.t
+
+
+def _armed(timing="lockstep", timeout_ms=5.0, **kw):
+    from hal.base import CAP_WATCHDOG
+
+    s = sil_stage(models={0.0: EQ1}, initial_u_v=20.0, timing=timing, **kw)
+    clk = FakeNs()
+    s._now_ns = clk
+    s.configure()
+    s.activate()
+    assert CAP_WATCHDOG in s.capabilities
+    s.arm_watchdog(timeout_ms)
+    return s, clk
+
+
+def test_watchdog_quiet_while_fed_then_a_gap_sends_the_output_safe_reported_by_the_next_read():
+    from hal.base import WatchdogExpired
+
+    s, clk = _armed()
+    for _ in range(100):  # fed every 0.1 ms: nothing happens
+        clk.t += 100_000
+        s.read()
+        s.write(20.0)
+    assert s.watchdog_trips == 0 and s.u_applied_v == 20.0
+    clk.t += 5_000_001  # just over 5 ms without a write (the loop stalled)
+    with pytest.raises(WatchdogExpired, match=r"no write for 5 ms .*safe value 0 V"):
+        s.read()
+    assert s.watchdog_trips == 1 and s.u_applied_v == 0.0 and s._u_pending_v == 0.0
+    assert s.info()["watchdog"]["last"]["gap_ms"] == pytest.approx(5.000001)
+    s.read()  # reported once; the writes reach the output again
+    s.write(30.0)
+    s.write(30.0)
+    assert s.u_applied_v == 30.0
+
+
+def test_watchdog_exactly_at_the_timeout_does_not_trip():
+    s, clk = _armed()
+    clk.t += 5_000_000
+    s.read()
+    s.write(20.0)
+    assert s.watchdog_trips == 0
+
+
+def test_watchdog_trip_seen_by_a_write_latches_safe_until_a_read_reports_it():
+    from hal.base import WatchdogExpired
+
+    s, clk = _armed()
+    clk.t += 6_000_000
+    s.write(50.0)  # the first call after the gap is a write: it trips, and is not applied
+    s.write(50.0)
+    assert s.watchdog_trips == 1 and s.u_applied_v == 0.0
+    with pytest.raises(WatchdogExpired):
+        s.read()
+    assert s.watchdog_trips == 1  # the same expiry, reported once
+
+
+def test_watchdog_wallclock_plant_gets_the_old_drive_until_expiry_then_safe():
+    s, clk = _armed(timing="wallclock", timeout_ms=2.0, compute_delay_samples=0)
+    ref = PiezoStage(EQ1, TS)
+    ref.settle_at(20.0)
+    clk.t += 100_000
+    s.write(20.0)
+    ref.step(20.0)
+    clk.t += 10_000_000  # a 10 ms stall: 20 periods at 20 V until the 2 ms expiry, then the safe value
+    s.write(20.0)
+    for _ in range(20):
+        ref.step(20.0)
+    for _ in range(80):
+        ref.step(0.0)
+    assert s.periods_advanced == 101 and s.plant.y_true_um == pytest.approx(ref.y_true_um, abs=1e-12)
+
+
+def test_watchdog_disarmed_at_deactivate_and_arming_checks_the_timeout():
+    s, clk = _armed()
+    s.deactivate()
+    s.activate()
+    clk.t += 10**9
+    s.read()
+    s.write(1.0)
+    assert s.watchdog_trips == 0 and s.info()["watchdog"]["armed"] is False
+    for bad in (0, -1.0, 1e9, "5"):
+        with pytest.raises(ValueError, match="timeout_ms"):
+            s.arm_watchdog(bad)
