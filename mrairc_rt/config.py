@@ -154,6 +154,9 @@ class _HalBase(Strict):
     driver: str = "sil"
     safe_u_v: float = 0.0
     chain: ChainConfig = ChainConfig()
+    #: the output watchdog the daemon arms at activation (the driver must have the ``watchdog`` capability): no
+    #: write for this long and the output goes to safe_u_v (docs/faults.md). None = not armed
+    watchdog_ms: float | None = Field(None, gt=0, le=60000)
 
     @field_validator("driver")
     @classmethod
@@ -245,6 +248,14 @@ class FaultConfig(Strict):
     stuck_drive_v: float = Field(1.0, gt=0)  # ... while the drive moved by more than this faults
     max_error_um: float = Field(20.0, gt=0)  # |y_d - y| beyond this ...
     error_s: float = Field(0.01, ge=0, le=10)  # ... for longer than this is divergence
+    #: the measurement not following the drive (a disconnected drive): y - g u (g: the nominal model's DC gain),
+    #: low-passed with time constant follow_s, moving more than follow_um from its start value (.inf = off)
+    follow_um: float = Field(10.0, gt=0)
+    follow_s: float = Field(0.1, gt=0, le=10)
+    #: implausible noise: the mean |change of the reading| per sample, low-passed with time constant noise_s, beyond
+    #: noise_um (the stage moves at most ~1 um per sample in closed loop; white noise of RMS s gives 1.13 s)
+    noise_um: float = Field(3.0, gt=0)
+    noise_s: float = Field(0.005, gt=0, le=10)
 
 
 class LoopConfig(Strict):

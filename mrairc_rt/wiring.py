@@ -87,12 +87,15 @@ def build_controllers(cfg: Config, built: Built | None = None) -> dict[str, Irc]
 
 def fault_monitor(cfg: Config, **over) -> FaultMonitor:
     """The cycle's fault checks of ``cfg`` (``loop``: the window; ``loop.faults``: clipping, a stuck sensor,
-    divergence), the sensor rails from the converter chain; ``over`` replaces FaultMonitor arguments."""
+    divergence, implausible noise, a measurement that does not follow the drive), the sensor rails from the converter chain, the
+    drive-to-measurement gain from the nominal model; ``over`` replaces FaultMonitor arguments."""
     lc, f, ch = cfg.loop, cfg.loop.faults, cfg.hal.chain.spec()
     tol = 1e-9 * (ch.y_max_um - ch.y_min_um)  # a quantised full-scale code may land an ulp off the rail
     kw = dict(clip_samples=round(f.clip_s / cfg.ts_s), clip_margin_um=f.clip_margin_um,
               stuck_samples=round(f.stuck_s / cfg.ts_s), stuck_drive_v=f.stuck_drive_v, max_error_um=f.max_error_um,
-              error_samples=round(f.error_s / cfg.ts_s))
+              error_samples=round(f.error_s / cfg.ts_s), follow_gain_um_v=cfg.controller.nominal.model().dc_gain,
+              follow_um=f.follow_um, follow_samples=max(1, round(f.follow_s / cfg.ts_s)), noise_um=f.noise_um,
+              noise_samples=max(1, round(f.noise_s / cfg.ts_s)))
     kw.update(over)
     return FaultMonitor(lc.y_fault_min_um, lc.y_fault_max_um, ch.y_min_um + tol, ch.y_max_um - tol, **kw)
 

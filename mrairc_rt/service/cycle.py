@@ -144,7 +144,8 @@ class Cycle:
                         code = post(c.e2, c.kd, c.kt, u)
                         seg = player.seg
                     if code:
-                        u = self._fault(self.faults.describe(code, y, r, self.u, c.e2, c.kd, c.kt), y)
+                        u = self._fault(self.faults.describe(code, y, r, self.u, c.e2, c.kd, c.kt), y,
+                                        self.faults.cause(code, y))
                         seg = SEG_FAULT
                     write(u)
                 elif st == FAULT:
@@ -159,7 +160,8 @@ class Cycle:
                     seg = SEG_STOPPING
             except Exception as e:  # noqa: BLE001 - anything in the cycle: fault, output to safe
                 r = player.ref
-                u = self._fault(f"exception in the cycle: {type(e).__name__}: {e}", y)
+                u = self._fault(f"exception in the cycle: {type(e).__name__}: {e}", y,
+                                getattr(e, "fault_cause", "exception"))
                 seg = SEG_FAULT
                 if st == STOPPING:
                     self.stop_done = True
@@ -197,12 +199,13 @@ class Cycle:
         return u0 + (self.safe_u - u0) * (0.5 - 0.5 * math.cos(math.pi * k / n))
 
     # ---- state changes (rare: allocation allowed) -----------------------------------------------------------------
-    def _fault(self, reason: str, y: float) -> float:
+    def _fault(self, reason: str, y: float, cause: str = "exception") -> float:
         """Fault: output to the safe value at once, any trajectory aborted, the fault recorded and emitted.
-        Returns the value to write."""
+        Returns the value to write. ``cause``: the check's short name (``faults.CAUSES``), ``exception`` or an
+        exception's own ``fault_cause``; ``reason`` says it in words."""
         self.state = FAULT
-        rec = {"reason": reason, "seq": self.seq, "y_um": y, "u_v": self.u, "y_d_um": self.player.ref,
-               "t_s": self.clock_s()}
+        rec = {"reason": reason, "cause": cause, "seq": self.seq, "y_um": y, "u_v": self.u,
+               "y_d_um": self.player.ref, "t_s": self.clock_s()}
         self.log.enter(rec)
         try:
             self.hal.safe_state()
@@ -221,8 +224,9 @@ class Cycle:
         self.player.hold(y)
         self.faults.reset(y, self.safe_u)
         self.state = RUN
-        self.emit({"event": "fault_cleared", "reason": None if old is None else old["reason"], "seq": self.seq,
-                   "y_um": y, "t_s": self.clock_s()})
+        self.emit({"event": "fault_cleared", "reason": None if old is None else old["reason"],
+                   "cause": None if old is None else old.get("cause"), "seq": self.seq, "y_um": y,
+                   "t_s": self.clock_s()})
         return old
 
     def begin_stop(self, reason: str) -> None:

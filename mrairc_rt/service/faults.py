@@ -8,12 +8,23 @@ Checked every tick (RT path), in this order; the first that trips names the faul
   a reading there plausible);
 * **stuck**: the reading has not changed at all for ``stuck_s`` while the drive moved by more than
   ``stuck_drive_v`` (the actuator moved, the sensor did not);
+* **noisy**: the reading jumps more from one sample to the next than the stage can move: the mean of
+  ``|y_k - y_(k-1)|``, low-pass filtered with the time constant ``noise_s``, beyond ``noise_um`` per sample (white
+  noise of RMS s gives 1.13 s; the fastest closed-loop motion, a 10 mm/s setpoint ramp, is 1 um per sample);
+* **not following**: the measurement does not follow the drive. The residual ``y - g u`` (``g`` the nominal
+  model's DC gain, ``u`` the drive last written), low-pass filtered with the time constant ``follow_s`` and taken
+  relative to its value at the start (or the last reset), leaves ``+-follow_um``. A disconnected drive (the
+  amplifier's input or output open), a dead amplifier or a sensor that has drifted all show this way; fast
+  dynamics (scans up to 1 kHz, resonances) are filtered out, and the stage's hysteresis (up to ~10 % of the
+  range) stays well inside the band;
 * after the controller's update: **diverged**, the tracking error beyond ``max_error_um`` for longer than
   ``error_s``, or a non-finite gain or drive.
 
 Exceptions from ``read``/``write`` and anything else raised in the cycle are faults too (the cycle catches
-them). Adding a check: a counter and a test in ``check_pre``/``check_post``, its thresholds in
-``config.FaultConfig``, a test (DEVELOPERS.md).
+them; an exception with a ``fault_cause`` attribute names its own cause, e.g. ``hal.base.WatchdogExpired``).
+Adding a check: a counter and a test in ``check_pre``/``check_post``, its thresholds in
+``config.FaultConfig``, a test (DEVELOPERS.md). ``cause(code, y)`` is the short name the ``fault`` event and the
+history carry (``CAUSES``); ``describe`` says it in words.
 
 ``FaultLog`` keeps the active fault and a bounded history (``HISTORY``) for ``status``.
 """
@@ -25,7 +36,11 @@ from collections import deque
 
 HISTORY = 32
 #: check results: OK, or which check tripped
-OK, WINDOW, CLIPPED, STUCK, DIVERGED, NON_FINITE = 0, 1, 2, 3, 4, 5
+OK, WINDOW, CLIPPED, STUCK, DIVERGED, NON_FINITE, NOT_FOLLOWING, NOISY = 0, 1, 2, 3, 4, 5, 6, 7
+#: the ``cause`` of each (a non-finite measurement trips WINDOW and is named ``non_finite_measurement``); faults
+#: raised as exceptions are ``exception`` (or the exception's own ``fault_cause``, e.g. ``watchdog``)
+CAUSES = {WINDOW: "window", CLIPPED: "clipped", STUCK: "stuck", DIVERGED: "diverged", NON_FINITE: "non_finite",
+          NOT_FOLLOWING: "not_following", NOISY: "noisy"}
 _INF = math.inf
 
 
@@ -33,11 +48,14 @@ class FaultMonitor:
     """Thresholds (in samples) and counters of the per-tick checks."""
 
     __slots__ = ("lo", "hi", "rail_lo", "rail_hi", "clip_n", "clip_margin", "stuck_n", "stuck_du", "err_max",
-                 "err_n", "n_clip", "n_stuck", "n_err", "y_prev", "u_ref", "clip_events", "window_text")
+                 "err_n", "n_clip", "n_stuck", "n_err", "y_prev", "u_ref", "clip_events", "window_text", "f_gain",
+                 "f_max", "f_a", "f_res", "f_base", "nz_max", "nz_a", "nz", "y_last")
 
     def __init__(self, y_min_um: float, y_max_um: float, rail_lo_um: float, rail_hi_um: float, *,
                  clip_samples: int = 50, clip_margin_um: float = 0.5, stuck_samples: int = 200,
-                 stuck_drive_v: float = 1.0, max_error_um: float = math.inf, error_samples: int = 0) -> None:
+                 stuck_drive_v: float = 1.0, max_error_um: float = math.inf, error_samples: int = 0,
+                 follow_gain_um_v: float = 0.0, follow_um: float = math.inf, follow_samples: int = 1000,
+                 noise_um: float = math.inf, noise_samples: int = 50) -> None:
         self.lo, self.hi = float(y_min_um), float(y_max_um)
         self.rail_lo, self.rail_hi = float(rail_lo_um), float(rail_hi_um)
         self.clip_n = int(clip_samples)
@@ -46,6 +64,11 @@ class FaultMonitor:
         self.stuck_du = float(stuck_drive_v)
         self.err_max = float(max_error_um)
         self.err_n = int(error_samples)
+        self.f_gain = float(follow_gain_um_v)  # um/V; with follow_um = inf the check is off
+        self.f_max = float(follow_um)
+        self.f_a = 1.0 / max(1, int(follow_samples))  # first-order low pass, time constant follow_samples
+        self.nz_max = float(noise_um)  # um per sample; inf = off
+        self.nz_a = 1.0 / max(1, int(noise_samples))
         self.window_text = f"[{self.lo:g}, {self.hi:g}] um"
         self.clip_events = 0  # samples on a rail (for status)
         self.reset(math.nan, 0.0)
@@ -57,6 +80,10 @@ class FaultMonitor:
         self.n_err = 0
         self.y_prev = y_um
         self.u_ref = u_v
+        self.f_res = 0.0
+        self.f_base = y_um - self.f_gain * u_v  # NaN when unknown: taken from the first reading
+        self.nz = 0.0
+        self.y_last = y_um
 
     def check_pre(self, y: float, r: float, u_last: float) -> int:
         """RT path. The measurement ``y`` (with the reference ``r`` and the drive last written): ``OK`` or the
@@ -82,6 +109,26 @@ class FaultMonitor:
             self.n_stuck = 0
             self.y_prev = y
             self.u_ref = u_last
+        d = y - self.y_last
+        self.y_last = y
+        if d < 0.0:
+            d = -d
+        elif d != d:  # no previous reading
+            d = 0.0
+        nz = self.nz
+        nz += self.nz_a * (d - nz)
+        self.nz = nz
+        if nz > self.nz_max:
+            return NOISY
+        res = y - self.f_gain * u_last
+        base = self.f_base
+        if base != base:  # reset without a measurement: the first one is the reference
+            base = self.f_base = res
+        f = self.f_res
+        f += self.f_a * (res - base - f)
+        self.f_res = f
+        if not (-self.f_max < f < self.f_max):
+            return NOT_FOLLOWING
         return OK
 
     def check_post(self, e2: float, kd: float, kt: float, u: float) -> int:
@@ -109,7 +156,21 @@ class FaultMonitor:
                     f"moved from {self.u_ref:.4g} V to {u:.4g} V")
         if code == DIVERGED:
             return f"tracking error diverged: |y_d - y| = {abs(e2):.4g} um > {self.err_max:g} um"
+        if code == NOISY:
+            return (f"implausible sensor noise: the reading changed by {self.nz:.4g} um per sample on average, more "
+                    f"than the {self.nz_max:g} um the stage can move in one (noise burst?)")
+        if code == NOT_FOLLOWING:
+            return (f"the measurement does not follow the drive (disconnected drive?): y - {self.f_gain:.4g} um/V * u, "
+                    f"filtered, moved {self.f_res:+.4g} um since the start, beyond +-{self.f_max:g} um (y={y:.6g} um, "
+                    f"u={u:.4g} V)")
         return f"non-finite controller output (kd={kd!r}, kt={kt!r}, u={u!r})"
+
+    @staticmethod
+    def cause(code: int, y: float) -> str:
+        """The short name of fault ``code`` (``CAUSES``); a non-finite measurement is ``non_finite_measurement``."""
+        if code == WINDOW and not math.isfinite(y):
+            return "non_finite_measurement"
+        return CAUSES.get(code, "unknown")
 
 
 class FaultLog:

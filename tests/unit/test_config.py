@@ -77,6 +77,13 @@ def test_unknown_key_in_file_names_the_field(tmp_path):
     ({"controller": {"d": 0.5}}, "d"),
     ({"controller": {"limits": {"kd_min": 5000, "kd_max": 100}}}, "limits"),
     ({"stage": {"rule": {"f1_hz": 300.0}}}, "rule"),
+    ({"hal": {"watchdog_ms": 0}}, "watchdog_ms"),
+    ({"hal": {"sil": {"inject": [{"kind": "nan", "at_s": 1.0, "duration_s": 0.0}]}}}, "duration_s"),
+    ({"hal": {"sil": {"inject": [{"kind": "melt", "at_s": 1.0, "duration_s": 1.0}]}}}, "kind"),
+    ({"hal": {"sil": {"inject": [{"kind": "nan", "at_s": 1.0, "duration_s": 1.0, "when": 2}]}}}, "when"),
+    ({"hal": {"dspace": {"board": "shm", "shm_name": ""}}}, "shm_name"),
+    ({"loop": {"faults": {"follow_um": 0}}}, "follow_um"),
+    ({"loop": {"faults": {"noise_s": 0}}}, "noise_s"),
 ])
 def test_out_of_range_values_name_the_field(tmp_path, override, field):
     p = _write(tmp_path, "{}\n")
