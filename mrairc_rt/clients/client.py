@@ -176,6 +176,10 @@ class Client:
     def reset_fault(self) -> dict:
         return self.request("reset_fault")
 
+    def inject_fault(self, kind: str, duration_s: float, value: float | None = None) -> dict:
+        """An emulated sensor/actuator fault (SIL, emulated dSPACE board; docs/faults.md)."""
+        return self.request("inject_fault", kind=kind, duration_s=duration_s, value=value)
+
     def reset_stats(self) -> dict:
         return self.request("reset_stats")
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hal.inject import KINDS as INJECTION_KINDS
+from hal.inject import MAX_DURATION_S as MAX_INJECTION_S
 from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S, hold_samples, scan_samples
 from mrairc_rt.protocol.codec import ProtocolError, _tname
 
@@ -51,6 +53,9 @@ SPEC: dict[str, dict[str, P]] = {
     "stop": {},
     "set_load": {"load_g": P("number", True, lo=0.0, hi=1500.0, unit="g")},
     "reset_fault": {},
+    "inject_fault": {"kind": P("choice", True, choices=INJECTION_KINDS),
+                     "duration_s": P("number", True, lo=0.0, lo_open=True, hi=MAX_INJECTION_S, unit="s"),
+                     "value": P("number")},
     "reset_stats": {},
     "config": {},
     "shutdown": {},
@@ -218,7 +223,7 @@ _EXTRA = {"set_gains": _v_set_gains, "set_setpoint": _v_set_setpoint, "start_sca
 ALLOWED = {
     "run": frozenset(COMMANDS) - {"reset_fault"},
     "fault": frozenset({"status", "reset_fault", "reset_stats", "stop", "shutdown", "set_controller",
-                        "set_gains", "adapt", "set_load", "config"}),
+                        "set_gains", "adapt", "set_load", "config", "inject_fault"}),
     "stopping": frozenset({"status", "config"}),
 }
 

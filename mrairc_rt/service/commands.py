@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from hal.base import CAP_TRUE_LOAD
+from hal.base import CAP_FAULT_INJECTION, CAP_TRUE_LOAD
 from mrairc_rt import protocol as proto
 from mrairc_rt.control.trajectory import MAX_TRAJECTORY_S, plan_move, plan_scan
 from mrairc_rt.protocol import ProtocolError
@@ -212,6 +212,26 @@ class CommandService:
             raise ProtocolError(f"reset_fault: the measurement y={y!r} um is still outside [{lo:g}, {hi:g}] um")
         old = cy.reset_fault()
         return proto.ok_reply("reset_fault", cleared=old, y_um=y)
+
+    def _cmd_inject_fault(self, p: dict) -> dict:
+        """An emulated fault from the next tick on (hal/inject.py); a ``fault_injected`` event says so. Whether it
+        trips the loop is the fault checks' business: the reply only says what was injected."""
+        cy = self.cycle
+        hal = cy.hal
+        if CAP_FAULT_INJECTION not in hal.capabilities:
+            board = hal.info().get("board")
+            on = f"driver {self.bounds.driver!r}" + (f" (board {board!r})" if board else "")
+            raise ProtocolError(f"inject_fault: {on} cannot inject faults (it does not declare the 'fault_injection' "
+                                f"capability; the SIL driver and the emulated dSPACE board do)")
+        kind = p["kind"]
+        if kind not in hal.injection_kinds:
+            raise ProtocolError(f"inject_fault: kind {kind!r} cannot be injected on driver {self.bounds.driver!r} "
+                                f"(it can inject: {', '.join(hal.injection_kinds)})")
+        info = hal.inject_fault(kind, p["duration_s"], p.get("value"))  # ValueError: a message for the client
+        ev = {"event": "fault_injected", "seq": cy.seq, "t_s": cy.clock_s()}
+        ev.update(info)
+        cy.emit(ev)
+        return proto.ok_reply("inject_fault", seq=cy.seq, injection=info)
 
     def _cmd_reset_stats(self, p: dict) -> dict:
         self.timing.reset()

@@ -115,7 +115,8 @@ def test_bounds_from_config():
 
 def test_every_command_has_a_spec_and_valid_minimal_call():
     minimal = {"set_controller": {"controller": "irc"}, "set_gains": {"kd": 1000.0}, "adapt": {"mode": "run"},
-               "set_setpoint": {"y_um": 1.0}, "set_load": {"load_g": 0}}
+               "set_setpoint": {"y_um": 1.0}, "set_load": {"load_g": 0},
+               "inject_fault": {"kind": "nan", "duration_s": 0.1}}
     for cmd in proto.COMMANDS:
         validate(cmd, dict(minimal.get(cmd, {})), B)
 

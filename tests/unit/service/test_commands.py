@@ -163,3 +163,50 @@ def test_config_returns_the_validated_configuration(make_loop):
     from mrairc_rt.config import Config
 
     assert Config.model_validate(r["config"]) == loop.cfg  # round trip: what a recording stores is loadable
+
+
+def test_inject_fault_replies_emits_and_is_checked(make_loop):
+    loop = make_loop()
+    loop.ticks(10)
+    r = loop.call("inject_fault", kind="stuck", duration_s=0.01, value=12.5)
+    assert r["ok"] and r["seq"] == loop.cycle.seq and r["injection"]["kind"] == "stuck"
+    assert r["injection"]["value"] == 12.5 and r["injection"]["duration_s"] == pytest.approx(0.01)
+    ev = [e for e in loop.events if e["event"] == "fault_injected"]
+    assert len(ev) == 1 and ev[0]["kind"] == "stuck" and ev[0]["seq"] == r["seq"]
+    loop.ticks(1)
+    assert loop.cycle.y == 12.5
+    assert loop.call("status")["hal"]["injection"]["kind"] == "stuck"
+    for params, msg in (({"kind": "bogus", "duration_s": 1.0}, "is not one of"),
+                        ({"kind": "nan"}, "missing required parameter 'duration_s'"),
+                        ({"kind": "nan", "duration_s": 0.0}, "out of range"),
+                        ({"kind": "nan", "duration_s": 601.0}, "out of range"),
+                        ({"kind": "nan", "duration_s": 1.0, "value": 1.0}, "takes no value"),
+                        ({"kind": "clip", "duration_s": 1.0, "value": 50.0}, "inside the sensor range")):
+        r = loop.call("inject_fault", **params)
+        assert r["ok"] is False and msg in r["error"], (params, r)
+    assert len([e for e in loop.events if e["event"] == "fault_injected"]) == 1  # refusals change nothing
+
+
+def test_inject_fault_is_allowed_in_fault_and_recovery_waits_for_its_end(make_loop):
+    loop = make_loop()
+    loop.ticks(10)
+    loop.call("inject_fault", kind="nan", duration_s=0.02)
+    loop.ticks(10)
+    assert loop.cycle.state_name == "fault"
+    r = loop.call("reset_fault")
+    assert r["ok"] is False and "still outside" in r["error"]
+    assert loop.call("inject_fault", kind="nan", duration_s=0.001)["ok"]  # in fault: allowed (replaces it)
+    loop.ticks(20)
+    assert loop.call("reset_fault")["ok"] and loop.cycle.state_name == "run"
+
+
+def test_inject_fault_refused_on_a_driver_without_the_capability(make_loop):
+    from hal.base import CAP_FAULT_INJECTION
+
+    loop = make_loop(hal={"driver": "dspace"})
+    r = loop.call("inject_fault", kind="nan", duration_s=1.0)
+    assert r["ok"] is False and "'nan' cannot be injected on driver 'dspace'" in r["error"]
+    loop.hal.capabilities = loop.hal.capabilities - {CAP_FAULT_INJECTION}  # as a board without injection has it
+    r = loop.call("inject_fault", kind="stuck", duration_s=1.0)
+    assert r["ok"] is False and "driver 'dspace' (board 'emulated') cannot inject faults" in r["error"]
+    assert "'fault_injection' capability" in r["error"]
