@@ -21,6 +21,9 @@ COMMANDS = (
     ("tune", "mrairc_rt.study.tune", "choose the adaptation's free parameters by search over envelope scenarios",
      "add_arguments", "main"),
     ("daemon", "mrairc_rt.service.daemon", "the 10 kHz controller daemon", "add_arguments", "main"),
+    ("emulator", "mrairc_rt.service.emulator", "the emulated DAC/ADC board in a process of its own (registers in "
+                                               "shared memory, output watchdog) for hal.dspace.board: shm",
+     "add_arguments", "main"),
     ("record", "mrairc_rt.clients.recorder", "record the telemetry stream", "add_arguments", "main"),
     ("export", "mrairc_rt.clients.export", "convert a recording to HDF5 (NeXus-like), NPZ or CSV, streaming",
      "add_arguments", "main"),

@@ -31,7 +31,7 @@ import time
 
 import zmq
 
-from hal.base import CAP_APPLIED_DRIVE, CAP_SETTABLE_LOAD
+from hal.base import CAP_APPLIED_DRIVE, CAP_SETTABLE_LOAD, CAP_WATCHDOG
 from mrairc_rt import protocol as proto
 from mrairc_rt.service import rt
 from mrairc_rt.service.clock import DeadlineClock
@@ -132,6 +132,13 @@ class Daemon:
             print(f"mrairc-rt daemon: cannot configure the {self.cfg.hal.driver} driver: {e}", file=sys.stderr)
             self._close_sockets()
             return 2
+        if self.cfg.hal.watchdog_ms is not None and CAP_WATCHDOG not in self.hal.capabilities:
+            print(f"mrairc-rt daemon: hal.watchdog_ms is set but the {self.cfg.hal.driver} driver has no output "
+                  f"watchdog (capability '{CAP_WATCHDOG}'; it has: {', '.join(sorted(self.hal.capabilities))})",
+                  file=sys.stderr)
+            self.hal.close()
+            self._close_sockets()
+            return 2
         try:
             warnings = self._realtime(rt_cpu, zmq_tids)
             signal.signal(signal.SIGTERM, self._on_signal)
@@ -164,10 +171,13 @@ class Daemon:
         return warnings
 
     def _activate(self) -> None:
-        """Activate the HAL last, right before the first tick (a wallclock SIL counts periods from here), and
-        hold the measured position, continuing from the drive being applied."""
+        """Activate the HAL last, right before the first tick (a wallclock SIL counts periods from here), arm its
+        output watchdog (``hal.watchdog_ms``), and hold the measured position, continuing from the drive being
+        applied."""
         hal = self.hal
         hal.activate()
+        if self.cfg.hal.watchdog_ms is not None:
+            hal.arm_watchdog(self.cfg.hal.watchdog_ms)
         y = hal.read()
         u0 = hal.applied_drive_v() if CAP_APPLIED_DRIVE in hal.capabilities else float(self.cfg.hal.safe_u_v)
         self.cycle.start(y, u0)
