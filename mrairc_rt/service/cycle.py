@@ -160,11 +160,19 @@ class Cycle:
                     seg = SEG_STOPPING
             except Exception as e:  # noqa: BLE001 - anything in the cycle: fault, output to safe
                 r = player.ref
-                u = self._fault(f"exception in the cycle: {type(e).__name__}: {e}", y,
-                                getattr(e, "fault_cause", "exception"))
+                u = self.safe_u
                 seg = SEG_FAULT
-                if st == STOPPING:
-                    self.stop_done = True
+                if st == FAULT:  # already in fault (e.g. a read that keeps failing): no new fault; still write
+                    self.log.errors_in_fault += 1  # the safe value (it is, and it feeds an output watchdog)
+                    try:
+                        write(u)
+                    except Exception:  # noqa: BLE001, S110 - the driver's safe state holds the output
+                        pass
+                else:
+                    u = self._fault(f"exception in the cycle: {type(e).__name__}: {e}", y,
+                                    getattr(e, "fault_cause", "exception"))
+                    if st == STOPPING:
+                        self.stop_done = True
             self.y = y
             self.u = u
             i = rows.n

@@ -180,6 +180,7 @@ class FaultLog:
         self.active: dict | None = None
         self.history: deque[dict] = deque(maxlen=history)
         self.count = 0
+        self.errors_in_fault = 0  # exceptions in the cycle while already in fault (not new faults)
 
     def enter(self, record: dict) -> None:
         self.active = record
@@ -195,4 +196,4 @@ class FaultLog:
         return old
 
     def as_status(self) -> dict:
-        return {"count": self.count, "history": list(self.history)}
+        return {"count": self.count, "errors_in_fault": self.errors_in_fault, "history": list(self.history)}

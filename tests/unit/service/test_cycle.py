@@ -213,3 +213,24 @@ def test_noisy_trips_on_jumps_the_stage_cannot_make_and_not_on_fast_motion():
     codes = [m.check_pre(50.0 + (2.0 if k % 2 else -2.0), 0.0, 0.0) for k in range(n_expected)]
     assert codes[:-1] == [OK] * (n_expected - 1) and codes[-1] == NOISY
     assert m.cause(NOISY, 1.0) == "noisy" and "implausible sensor noise" in m.describe(NOISY, 1, 0, 0, 0, 1, 1)
+
+
+def test_a_read_that_keeps_failing_in_fault_is_one_fault_and_the_safe_value_is_still_written(make_loop):
+    loop = make_loop()
+    loop.call("start_scan", periods=3.0)
+    loop.ticks(100)
+    loop.call("inject_fault", kind="dropout", duration_s=0.1)
+    writes = []
+    w = loop.cycle._write
+
+    def spy(u):
+        writes.append(u)
+        w(u)
+
+    loop.cycle._write = spy
+    loop.cycle.bind()
+    loop.ticks(1000)
+    assert len(_fault_events(loop)) == 1 and loop.cycle.log.count == 1
+    assert [e["event"] for e in loop.events].count("scan_aborted") == 1
+    assert loop.cycle.log.errors_in_fault == 999 and writes == [0.0] * 999  # every tick after the first
+    assert loop.call("status")["faults"]["errors_in_fault"] == 999
