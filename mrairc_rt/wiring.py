@@ -35,11 +35,17 @@ class Built:
     law: str = "mmst"
 
 
+def _nominal_model(cfg: Config):
+    """The model the controller is designed on: ``controller.nominal``, else the stage's nominal model."""
+    c = cfg.controller
+    return c.nominal.model() if c.nominal is not None else cfg.stage.nominal_model()
+
+
 def build_design(cfg: Config) -> IrcDesign:
     """Eqs. 3-9 for ``controller.nominal`` (default: the stage's nominal model); with
     ``controller.kt_safe_fraction``, kt is that fraction of the all-load stable set's bound at the design kd."""
     c = cfg.controller
-    g = c.nominal.model() if c.nominal is not None else cfg.stage.nominal_model()
+    g = _nominal_model(cfg)
     des = design_irc(g, kt=c.kt, kd=c.kd, d=c.d)
     if c.kt_safe_fraction is not None:  # a design rule: the set of limits.safe_set, whether or not it projects
         safe = _safe_set(cfg, des.d, always=True)
@@ -100,12 +106,15 @@ def build_controllers(cfg: Config, built: Built | None = None) -> dict[str, Irc]
 
 def fault_monitor(cfg: Config, **over) -> FaultMonitor:
     """The cycle's fault checks of ``cfg`` (``loop``: the window; ``loop.faults``: clipping, a stuck sensor,
-    divergence), the sensor rails from the converter chain; ``over`` replaces FaultMonitor arguments."""
+    divergence, implausible noise, a measurement that does not follow the drive), the sensor rails from the converter chain, the
+    drive-to-measurement gain from the nominal model; ``over`` replaces FaultMonitor arguments."""
     lc, f, ch = cfg.loop, cfg.loop.faults, cfg.hal.chain.spec()
     tol = 1e-9 * (ch.y_max_um - ch.y_min_um)  # a quantised full-scale code may land an ulp off the rail
     kw = dict(clip_samples=round(f.clip_s / cfg.ts_s), clip_margin_um=f.clip_margin_um,
               stuck_samples=round(f.stuck_s / cfg.ts_s), stuck_drive_v=f.stuck_drive_v, max_error_um=f.max_error_um,
-              error_samples=round(f.error_s / cfg.ts_s))
+              error_samples=round(f.error_s / cfg.ts_s), follow_gain_um_v=_nominal_model(cfg).dc_gain,
+              follow_um=f.follow_um, follow_samples=max(1, round(f.follow_s / cfg.ts_s)), noise_um=f.noise_um,
+              noise_samples=max(1, round(f.noise_s / cfg.ts_s)))
     kw.update(over)
     return FaultMonitor(lc.y_fault_min_um, lc.y_fault_max_um, ch.y_min_um + tol, ch.y_max_um - tol, **kw)
 
