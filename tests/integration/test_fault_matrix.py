@@ -1,9 +1,8 @@
 """The fault matrix (issue 11; docs/faults.md): each injected fault against the real daemon (SIL, lockstep), during a
 scan. For each row: the loop's state, the telemetry around the fault (the first ``seg == 4`` sample carries the safe
 drive, the sample before it is the last normal one), the ``fault`` event (cause, time, last measurement and drive),
-telemetry going on in fault, and recovery by ``reset_fault`` once the injection is over. Rows that must not fault
-(a small noise burst; a disconnected piezo that holds its position while the scan stays around it) are checked for
-that, and what they do to the loop is recorded.
+telemetry going on in fault, and recovery by ``reset_fault`` once the injection is over. The row that must not
+fault (a small noise burst) is checked for that, and what it does to the loop is recorded.
 
 ``MRAIRC_FAULT_MATRIX_OUT=FILE`` writes the measured outcomes as JSON (the table in docs/faults.md comes from it).
 Nothing here asserts wall-clock time: latencies are in ticks (one plant sample each in lockstep)."""
@@ -189,23 +188,14 @@ def test_fault_matrix(make_daemon):
                     "u_std_before_v": _std([s["u"] for s in before]), "u_std_during_v": _std([s["u"] for s in during]),
                     "scan_id": r["scan_id"]})
 
-    # a disconnected piezo that keeps its charge: nothing observable while the scan stays around where it holds;
-    # the reference moving away (a setpoint) shows the measurement not following
+    # a disconnected piezo that keeps its charge (the plant sees the drive of the moment of the disconnection): the
+    # position holds while the controller's drive wanders off after the error, so y - g u leaves its band
     r = _start_scan(c, tap)
     u_hold = c.status()["u_v"]
-    inj = c.inject_fault("disconnect", 3.0, u_hold)
-    s0 = inj["seq"]
-    tap.pump(lambda: tap.last_seq() > s0 + 3000, 60.0, "telemetry while disconnected")
-    assert tap.event("fault", s0) is None and c.status()["state"] == "run"
-    quiet = tap.samples(s0, s0 + 3000)
-    c.stop()
-    mv = c.set_setpoint(30.0, 50.0)
-    move_seq = c.status()["seq"]
-    out = {"row": "piezo disconnected, holding its charge; then a setpoint move to 30 um", "kind": "disconnect",
-           "value": u_hold, "duration_s": 3.0, "scan_id": r["scan_id"], "quiet_ticks": len(quiet),
-           "quiet_e2_rms_um": _rms([s["e2"] for s in quiet]), "move_duration_s": mv["duration_s"]}
-    out.update(_faulted_row(c, tap, safe, s0, "not_following"))
-    out["latency_after_move_ticks"] = out["latency_ticks"] - (move_seq - s0)
+    inj = c.inject_fault("disconnect", 1.0, u_hold)
+    out = {"row": "piezo disconnected, holding its charge (value: the drive at that moment)", "kind": "disconnect",
+           "value": u_hold, "duration_s": 1.0, "scan_id": r["scan_id"]}
+    out.update(_faulted_row(c, tap, safe, inj["seq"], "not_following"))
     results.append(out)
 
     # the loop stalls (SIGSTOP) beyond the output watchdog: the next read reports it
