@@ -73,11 +73,21 @@ def wait_for(pred, timeout: float, what: str):
 
 
 def inject_and_recover(c: Client, kind: str, value, duration_s: float) -> dict:
+    """Inject during a raster (a stuck sensor is only visible while the drive moves), wait for the fault, the
+    injection's end, and reset."""
+    if c.status()["scan"] is not None:  # it might end before the injection: a fresh one of 2 s
+        c.stop()
+    c.start_scan(freq_hz=10.0, amplitude_um=2.0, offset_um=10.0, periods=20.0, hold_s=0.05)
+    wait_for(lambda: c.status()["mode"] == "scan", 10.0, "the scan")
+    time.sleep(0.3)  # past the approach and the 0.05 s hold: in the raster
     row = {"kind": kind, "value": value, "seq": c.inject_fault(kind, duration_s, value)["seq"]}
-    st = wait_for(lambda: (s := c.status())["state"] == "fault" and s, 10.0, f"the fault of {kind}")
-    row["cause"] = st["fault"]["cause"]
+    try:
+        st = wait_for(lambda: (s := c.status())["state"] == "fault" and s, 10.0, f"the fault of {kind}")
+        row["cause"] = st["fault"]["cause"]
+    except TimeoutError:
+        row["cause"] = None  # counted against the targets
     wait_for(lambda: c.status()["hal"]["injection"]["kind"] is None, 30.0, "the injection's end")
-    row["reset_ok"] = bool(c.reset_fault()["ok"])
+    row["reset_ok"] = bool(c.reset_fault()["ok"]) if row["cause"] else False
     row["state_after"] = c.status()["state"]
     return row
 
@@ -202,7 +212,7 @@ def main(argv=None) -> int:
                     "commands": st.get("commands")})
         ok = (loss["missing_outside_faults"] == 0 and alive and rc == 0
               and result["rss_kb"]["growth_after_warmup"] < 5 * 1024
-              and all(f["reset_ok"] and f["state_after"] == "run" for f in faults)
+              and all(f["cause"] and f["reset_ok"] and f["state_after"] == "run" for f in faults)
               and all(p["failures"] == 0 for p in pollers))
         result["targets_met"] = ok
     finally:

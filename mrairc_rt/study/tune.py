@@ -28,6 +28,7 @@ import hashlib
 import itertools
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -213,6 +214,23 @@ def run_jobs(ex: cf.Executor, state: State, jobs: list[tuple[str, callable, tupl
     return {k: state.done[k] for k, _, _ in jobs}
 
 
+#: how long ``--scheduler`` may take to answer before the tuner gives up (exit 4)
+SCHEDULER_TIMEOUT_S = 10.0
+_SCHEDULER = re.compile(r"^(?:(?:tcp|tls|ucx)://)?(?:\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):\d{1,5}$")
+
+
+class SchedulerUnreachable(RuntimeError):
+    """``--scheduler`` named an address where no Dask scheduler answered."""
+
+
+def check_scheduler(address: str) -> str:
+    """``address`` if it has the form of a Dask scheduler address (``tcp://host:8786``, ``host:8786``), else a
+    ValueError saying so (before any connection is tried)."""
+    if not _SCHEDULER.match(address or "") or not 0 < int(address.rsplit(":", 1)[1]) < 65536:
+        raise ValueError(f"--scheduler must be a Dask scheduler address such as tcp://127.0.0.1:8786, got {address!r}")
+    return address
+
+
 def make_executor(scheduler: str | None, workers: int):
     """(executor, closer): a Dask cluster's executor when ``scheduler`` is given, else local processes."""
     if scheduler:
@@ -220,7 +238,12 @@ def make_executor(scheduler: str | None, workers: int):
             from dask.distributed import Client
         except ImportError as e:
             raise RuntimeError("--scheduler needs dask[distributed]: pip install 'mrairc-rt[tune]'") from e
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+        except (OSError, TimeoutError) as e:  # distributed raises OSError("Timed out trying to connect ...")
+            raise SchedulerUnreachable(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                                       f"{SCHEDULER_TIMEOUT_S:g} s ({type(e).__name__}: {e}); is `dask scheduler` "
+                                       f"running there?") from None
         return client.get_executor(), client.close
     ex = cf.ProcessPoolExecutor(max_workers=workers)
     return ex, lambda: ex.shutdown(cancel_futures=True)
@@ -575,12 +598,27 @@ def main(args) -> int:
         raise ValueError("--scenarios must be >= 0 and --workers >= 1")
     if args.schedule != "compute" and (args.schedule_out or args.schedule_only):
         raise ValueError("--schedule-out and --schedule-only need --schedule compute")
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
     cfg = load_config(args.config)
     out = Path(args.out)
-    res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
+    try:
+        res = _run(args, cfg, out)
+    except SchedulerUnreachable as e:
+        print(f"mrairc-rt tune: error: {e}", file=sys.stderr)
+        return 4
+    return _report(args, res)
+
+
+def _run(args, cfg, out: Path) -> dict:
+    return tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
                state_path=Path(args.state) if args.state else None, quiet=args.quiet,
                schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None,
                objective=args.objective, schedule_only=args.schedule_only)
+
+
+def _report(args, res: dict) -> int:
+    out = Path(args.out)
     if args.schedule_only:
         if args.json:
             from mrairc_rt.argtypes import _json

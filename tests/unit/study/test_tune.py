@@ -210,3 +210,19 @@ def test_cli_defaults_are_not_tracked_files_and_help_shows_them(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "default out/tuned.yaml" in text and "default OUT.state.jsonl" in text
     assert "default balanced" in text and "default reuse" in text and "(default 40)" in text
+
+
+@pytest.mark.parametrize("good", ["tcp://127.0.0.1:8786", "127.0.0.1:8786", "tls://sched.lab:8786", "tcp://[::1]:8786"])
+def test_scheduler_addresses_of_the_dask_form_pass(good):
+    from mrairc_rt.study.tune import check_scheduler
+
+    assert check_scheduler(good) == good
+
+
+@pytest.mark.parametrize("bad", ["localhost-8786", "tcp://127.0.0.1", "tcp://127.0.0.1:0", "tcp://h:99999", "",
+                                 "http://h:8786"])
+def test_malformed_scheduler_addresses_are_usage_errors(bad):
+    from mrairc_rt.study.tune import check_scheduler
+
+    with pytest.raises(ValueError, match="--scheduler must be a Dask scheduler address"):
+        check_scheduler(bad)
