@@ -23,7 +23,9 @@ from mrairc_rt import protocol as proto
 
 MAX_BODY_FRAMES = 4  # a request is one frame; a few more are read to say so
 MAX_ENVELOPE_FRAMES = 8  # routing identities (a ROUTER behind proxies adds some)
-DISCARD_PER_STEP = 256  # frames of a refused many-frame request dropped per spare-time step
+#: frames of a refused many-frame request dropped per spare-time step: ~2 us each in pyzmq (getsockopt + recv),
+#: so one step stays within the spare-time step budget; several steps run per tick while the budget lasts
+DISCARD_PER_STEP = 16
 MAX_DEFERRED = 4  # replies that come later (identify), at most this many waiting
 
 

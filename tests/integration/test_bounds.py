@@ -39,7 +39,7 @@ def test_a_slow_ramp_is_refused_and_costs_no_memory(daemon):
 
 def test_a_request_of_300k_frames_is_refused_in_bounded_steps(daemon):
     # defect 3: recv_multipart of 300,000 one-byte frames stalled the loop 476 ms before the refusal; now the
-    # frames are read at most 256 per spare-time step, then refused with an error reply
+    # frames are read at most 16 per spare-time step (DISCARD_PER_STEP), then refused with an error reply
     c = daemon.client()
     c.reset_stats()
     ctx = zmq.Context()
