@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,18 +33,10 @@ import zmq
 from mrairc_rt.clients.client import Client, DaemonError, DaemonTimeout, TelemetrySubscriber
 from mrairc_rt.clients.recorder import RecordingReader, TelemetryChunk
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hostile_clients import free_port, rss_kb  # noqa: E402 - the sibling script's helpers
+
 KINDS = (("nan", None), ("stuck", None), ("clip", None), ("dropout", None), ("noise", 10.0), ("disconnect", None))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def rss_kb(pid: int) -> int:
-    with open(f"/proc/{pid}/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
 
 
 def poller(ep: str, stop: threading.Event, out: dict) -> None:

@@ -27,19 +27,24 @@ class TrackingMetrics:
                 "k_star_at_bound": self.at_bound}
 
 
-def delay_compensated(y_d: np.ndarray, y: np.ndarray, window: int, k_max: int) -> TrackingMetrics:
-    """Eqs. 21-22 over the last ``window`` samples, searching delays 0..k_max samples."""
-    y_d = np.asarray(y_d, float)
-    y = np.asarray(y, float)
-    n = len(y)
-    if len(y_d) != n:
+def _window(n_d: int, n: int, window: int, k_max: int) -> tuple[int, int]:
+    """Eqs. 21-22's arguments checked: (the delay bound within the data, the window's first sample)."""
+    if n_d != n:
         raise ValueError("y_d and y must have the same length")
     if not (0 < window <= n):
         raise ValueError(f"window must be in (0, {n}], got {window}")
     k_max = int(min(k_max, n - window))
     if k_max < 0:
         raise ValueError("k_max must be >= 0")
-    start = n - window
+    return k_max, n - window
+
+
+def delay_compensated(y_d: np.ndarray, y: np.ndarray, window: int, k_max: int) -> TrackingMetrics:
+    """Eqs. 21-22 over the last ``window`` samples, searching delays 0..k_max samples."""
+    y_d = np.asarray(y_d, float)
+    y = np.asarray(y, float)
+    n = len(y)
+    k_max, start = _window(len(y_d), n, window, k_max)
     yw = y[start:]
     best_k, best = 0, np.inf
     for k in range(k_max + 1):
@@ -92,14 +97,7 @@ def delay_compensated_batch(y_d: np.ndarray, y: np.ndarray, window: int, k_max: 
     y_d = np.asarray(y_d, float)
     y = np.atleast_2d(np.asarray(y, float))
     nb, n = y.shape
-    if len(y_d) != n:
-        raise ValueError("y_d and y must have the same length")
-    if not (0 < window <= n):
-        raise ValueError(f"window must be in (0, {n}], got {window}")
-    k_max = int(min(k_max, n - window))
-    if k_max < 0:
-        raise ValueError("k_max must be >= 0")
-    start = n - window
+    k_max, start = _window(len(y_d), n, window, k_max)
     yw = y[:, start:]
     # shifted[k] = y_d[start - k : n - k], k = 0..k_max
     shifted = np.lib.stride_tricks.sliding_window_view(y_d[start - k_max:], window)[::-1]
