@@ -94,3 +94,16 @@ def connection_from_args(a: argparse.Namespace) -> Connection:
         check_endpoint(cmd, "--command-endpoint" if a.command_endpoint else "the command endpoint of --config")
         check_endpoint(tel, "--telemetry-endpoint" if a.telemetry_endpoint else "the telemetry endpoint of --config")
     return Connection(cmd, tel, float(a.timeout), curve)
+
+
+def parse_connected_args(p: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
+    """``p.parse_args(argv)`` with the connection resolved into ``command_endpoint``, ``telemetry_endpoint`` and
+    ``curve``; a missing or unusable key file or a wildcard endpoint from --config is a usage error (exit 2)."""
+    a = p.parse_args(argv)
+    try:
+        conn = connection_from_args(a)
+    except ValueError as e:
+        p.error(str(e))
+    a.command_endpoint, a.telemetry_endpoint, a.curve = conn.command_endpoint, conn.telemetry_endpoint, conn.curve
+    return a
+

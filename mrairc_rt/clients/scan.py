@@ -28,7 +28,7 @@ import sys
 from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _nonneg, _positive
 from mrairc_rt.clients.client import (Client, DaemonError,
                                       DaemonTimeout, TelemetrySubscriber, run_scan)
-from mrairc_rt.clients.connection import add_connection_arguments, connection_from_args
+from mrairc_rt.clients.connection import add_connection_arguments, parse_connected_args
 from mrairc_rt.clients.keys import release_quietly
 
 
@@ -52,12 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = build_parser()
-    a = p.parse_args(argv)
-    try:
-        conn = connection_from_args(a)
-    except ValueError as e:  # a missing or unusable key file, a wildcard endpoint from --config: exit 2
-        p.error(str(e))
-    a.command_endpoint, a.telemetry_endpoint, a.curve = conn.command_endpoint, conn.telemetry_endpoint, conn.curve
+    a = parse_connected_args(p, argv)
     return a
 
 
