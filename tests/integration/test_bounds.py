@@ -3,6 +3,7 @@ daemon. No wall-clock time is asserted: memory, counters, replies and events."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import msgpack
@@ -126,3 +127,37 @@ def test_saturation_is_reported_not_hidden(daemon):
     ok = c.start_scan(freq_hz=10.0, amplitude_um=2.0, offset_um=10.0, periods=1.0)
     assert ok["warnings"] == []
     c.stop()
+
+
+def test_the_metrics_helper_channel_is_private_and_nothing_listens_on_the_network():
+    """Defect 2: the helper's socket was a loopback TCP port anyone could connect to first. Now an ipc socket in a
+    directory only the daemon's user can enter; PAIR, so a second peer is not served."""
+    import stat
+
+    import numpy as np
+    import zmq
+
+    from mrairc_rt.service import metrics_helper
+
+    ctx = zmq.Context()
+    w = metrics_helper.MetricsWorker(ctx)
+    try:
+        assert w.endpoint.startswith("ipc://") and w.endpoint.endswith("/metrics")
+        assert stat.S_IMODE(os.stat(w.dir).st_mode) == 0o700 and os.stat(w.dir).st_uid == os.getuid()
+        assert w.alive
+        yd = np.sin(np.linspace(0, 20 * np.pi, 4000))
+        t_end = time.monotonic() + 30
+        while not w.submit({"scan_id": 1, "ts_s": 1e-4, "freq_hz": 10.0, "periods": 2.0}, yd.tobytes(),
+                           (0.99 * yd).tobytes()):  # the helper process connects when it has started
+            assert time.monotonic() < t_end, "the helper never connected"
+            time.sleep(0.05)
+        got = []
+        while not got and time.monotonic() < t_end:
+            got = w.poll()
+            time.sleep(0.01)
+        (d,) = got
+        assert metrics_helper.validate_reply(d, {1})["metrics"]["rms_um"] > 0
+    finally:
+        w.close()
+        ctx.destroy(0)
+    assert not os.path.exists(w.dir)
