@@ -103,7 +103,9 @@ def _wait_injection_over(c, timeout=30.0):
 
 
 def _faulted_row(c, tap, safe, inj_seq, cause, *, while_injecting=None) -> dict:
-    """The checks for a row that must fault; returns the measured outcome."""
+    """The checks for a row that must fault (``cause``: the expected cause, or a tuple of the acceptable ones);
+    returns the measured outcome."""
+    causes = (cause,) if isinstance(cause, str) else tuple(cause)
     ev = tap.pump(lambda: tap.event("fault", inj_seq), 60.0, f"the fault event ({cause})")
     fs = ev["seq"]
     tap.pump(lambda: tap.last_seq() > fs + 1000, 30.0, "telemetry after the fault")
@@ -114,7 +116,8 @@ def _faulted_row(c, tap, safe, inj_seq, cause, *, while_injecting=None) -> dict:
     between = tap.samples(inj_seq, fs)
     assert all(s["seg"] != SEG_FAULT for s in between) and len(between) == fs - inj_seq
     # the event: cause, time, last measurement and drive, the safe value
-    assert ev["cause"] == cause, ev
+    assert ev["cause"] in causes, ev
+    cause = ev["cause"]
     assert ev["t_s"] > 0 and ev["safe_u_v"] == safe and math.isfinite(ev["u_v"])
     assert (math.isnan(ev["y_um"]) and math.isnan(first["y"])) or ev["y_um"] == first["y"]
     assert tap.event("scan_aborted", inj_seq) is not None
@@ -189,13 +192,23 @@ def test_fault_matrix(make_daemon):
                     "scan_id": r["scan_id"]})
 
     # a disconnected piezo that keeps its charge (the plant sees the drive of the moment of the disconnection): the
-    # position holds while the controller's drive wanders off after the error, so y - g u leaves its band
+    # position holds. Whether the raster shows it depends on where it holds: off the raster's centre the tracking
+    # integrator drifts the drive away and y - g u leaves its band (or, the held position reading exactly
+    # constant while the drive moves, the stuck check trips first); near the centre the error averages out and
+    # nothing is observable. Then a setpoint move away makes the measurement not follow the drive.
     r = _start_scan(c, tap)
     u_hold = c.status()["u_v"]
-    inj = c.inject_fault("disconnect", 1.0, u_hold)
-    out = {"row": "piezo disconnected, holding its charge (value: the drive at that moment)", "kind": "disconnect",
-           "value": u_hold, "duration_s": 1.0, "scan_id": r["scan_id"]}
-    out.update(_faulted_row(c, tap, safe, inj["seq"], "not_following"))
+    inj = c.inject_fault("disconnect", 3.0, u_hold)
+    s0 = inj["seq"]
+    tap.pump(lambda: tap.event("fault", s0) or tap.last_seq() > s0 + 3000, 60.0, "telemetry while disconnected")
+    moved = tap.event("fault", s0) is None
+    if moved:
+        c.stop()
+        c.set_setpoint(30.0, 50.0)
+    out = {"row": "piezo disconnected, holding its charge (value: the drive at that moment)"
+                  + ("; a setpoint move to 30 um after 0.3 s without a fault" if moved else ""),
+           "kind": "disconnect", "value": u_hold, "duration_s": 3.0, "scan_id": r["scan_id"], "moved": moved}
+    out.update(_faulted_row(c, tap, safe, s0, ("not_following", "stuck")))
     results.append(out)
 
     # the loop stalls (SIGSTOP) beyond the output watchdog: the next read reports it
