@@ -84,15 +84,23 @@ def _schedule_variant(cfg: Config, name: str) -> Config | None:
 
 
 def _oracle_cell(args):
-    """One grid cell's yardsticks: the rms-oracle (any gains stable on the cell's plant; also started from the
-    schedule's gains for the cell) and the max-oracle, both by the fast path; the fixed-gain front inside the
-    all-load stable set (for the figure); and the MMST law run with the rms and max schedules."""
-    cfg_dict, f, g, front_grid = args
+    """One grid cell's yardsticks, in two parts that run as separate jobs (so that two workers share the grid
+    evenly): ``oracles`` — the rms-oracle (any gains stable on the cell's plant; also started from the
+    schedules' gains for the cell) and the max-oracle, both by the fast path, and the fixed-gain front inside the
+    all-load stable set (for the figure); ``schedules`` — the MMST law run with the rms and max schedules."""
+    cfg_dict, f, g, front_grid, part = args
     from mrairc_rt.study.oracle import front, oracle, schedule_seeds  # noqa: PLC0415
 
     cfg = Config.model_validate(cfg_dict)
     sc = Scenario(controller="irc", load_g=g, freq_hz=f)
     variants = {name: _schedule_variant(cfg, name) for name in SCHEDULE_VARIANTS}
+    if part == "schedules":
+        out = {}
+        for name, c in variants.items():
+            if c is not None:
+                s, _ = simulate(c, Scenario(controller="mrairc", load_g=g, freq_hz=f))
+                out[name] = {k: s[k] for k in ("stable", "max_um", "rms_um", "kd_final", "kt_final")}
+        return {"schedules": out}
     # the shipped schedules' own gains for the cell as extra starts: the yardstick is never worse than them
     seeds = schedule_seeds(cfg, sc) + tuple(s for c in variants.values() if c is not None for s in schedule_seeds(c, sc))
     out = oracle(cfg, sc, seeds=seeds)
@@ -100,22 +108,22 @@ def _oracle_cell(args):
     out["max_oracle"] = {k: mo[k] for k in ("kd", "kt", "rms_um", "max_um")}
     fr = front(cfg, sc, n_kd=front_grid[0], n_kt=front_grid[1], optima=False)
     out["front"] = [{k: p[k] for k in ("kd", "kt", "max_um", "rms_um")} for p in fr["front"]]
-    out["schedules"] = {}
-    for name, c in variants.items():
-        if c is not None:
-            s, _ = simulate(c, Scenario(controller="mrairc", load_g=g, freq_hz=f))
-            out["schedules"][name] = {k: s[k] for k in ("stable", "max_um", "rms_um", "kd_final", "kt_final")}
     return out
 
 
 def start_grid_oracle(cfg: Config, workers: int = 2, front_grid=(30, 24)):
     """Submit the oracles (best fixed gains) of every grid cell, the fronts and the schedule variants to
-    ``workers`` processes; returns (executor, futures in grid order). They run while the caller goes on."""
+    ``workers`` processes; returns (executor, futures in grid order, a pair per cell). They run while the caller
+    goes on."""
     import concurrent.futures as cf
 
     ex = cf.ProcessPoolExecutor(workers)
-    jobs = [(cfg.model_dump(mode="json"), f, g, front_grid) for f in FREQS_HZ for g in LOADS_G]
-    return ex, [ex.submit(_oracle_cell, j) for j in jobs]
+    d = cfg.model_dump(mode="json")
+    cells = [(f, g) for f in FREQS_HZ for g in LOADS_G]
+    # the longer parts first, the short ones last: the two workers then end at about the same time
+    oracles = [ex.submit(_oracle_cell, (d, f, g, front_grid, "oracles")) for f, g in cells]
+    schedules = [ex.submit(_oracle_cell, (d, f, g, front_grid, "schedules")) for f, g in cells]
+    return ex, list(zip(oracles, schedules))
 
 
 def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False, front_grid=(30, 24), started=None) -> list[dict]:
@@ -123,8 +131,9 @@ def grid_oracle(cfg: Config, workers: int = 2, quiet: bool = False, front_grid=(
     ex, futs = started or start_grid_oracle(cfg, workers, front_grid)
     out = []
     try:
-        for i, fut in enumerate(futs):
-            r = fut.result()
+        for i, (fo, fs) in enumerate(futs):
+            r = fo.result()
+            r.update(fs.result())
             _progress(i + 1, len(futs), f"oracle {r['freq_hz']:g} Hz {r['load_g']:g} g", quiet)
             out.append(r)
     finally:
