@@ -31,10 +31,11 @@ from pathlib import Path
 import zmq
 
 from mrairc_rt.clients.client import Client, DaemonError, DaemonTimeout, TelemetrySubscriber
+from mrairc_rt.clients.connection import free_tcp_port as free_port
 from mrairc_rt.clients.recorder import RecordingReader, TelemetryChunk
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from hostile_clients import free_port, rss_kb  # noqa: E402 - the sibling script's helpers
+from hostile_clients import rss_kb  # noqa: E402 - the sibling script's helper
 
 KINDS = (("nan", None), ("stuck", None), ("clip", None), ("dropout", None), ("noise", 10.0), ("disconnect", None))
 

@@ -10,6 +10,7 @@ other client tool; a key file that cannot be used is a usage error naming the fl
 from __future__ import annotations
 
 import argparse
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,4 +107,11 @@ def parse_connected_args(p: argparse.ArgumentParser, argv=None) -> argparse.Name
         p.error(str(e))
     a.command_endpoint, a.telemetry_endpoint, a.curve = conn.command_endpoint, conn.telemetry_endpoint, conn.curve
     return a
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now (the OS picks it), for a daemon or server started next."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host or "127.0.0.1", 0))
+        return s.getsockname()[1]
 

@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import socket
 import sys
 
 from mrairc_rt.argtypes import RawDefaultsHelpFormatter, _integer, _positive
-from mrairc_rt.clients.connection import add_connection_arguments, connection_from_args
+from mrairc_rt.clients.connection import add_connection_arguments, connection_from_args, free_tcp_port
 
 MISSING_BOKEH = ("mrairc-rt scope needs Bokeh, an optional dependency: pip install 'mrairc-rt[scope]' "
                  "(or pip install 'bokeh>=3.4')")
@@ -62,12 +61,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--show", action="store_true", help="open the page in this machine's browser")
 
 
-def _free_port(address: str) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((address or "127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def main(args: argparse.Namespace) -> int:
     if importlib.util.find_spec("bokeh") is None:
         print(MISSING_BOKEH, file=sys.stderr)
@@ -87,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"mrairc-rt scope: warning: {e}; assuming a {rate:g} Hz loop until it answers", file=sys.stderr)
     opts = ScopeOptions(redraw_hz=args.redraw_hz, status_hz=args.status_hz, window_s=args.window_s, rate_hz=rate,
                         factor=args.decimate)
-    port = args.port or _free_port(args.address)
+    port = args.port or free_tcp_port(args.address)
     return serve(conn, opts, address=args.address, port=port, allow_origin=args.allow_origin, seconds=args.seconds,
                  show=args.show)
 

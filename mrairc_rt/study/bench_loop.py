@@ -42,7 +42,6 @@ import json
 import re
 import selectors
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -52,12 +51,6 @@ LOOP_KEYS = ("ticks", "missed", "miss_rate", "late_p50_us", "late_p99_us", "late
              "compute_p50_us", "compute_p99_us", "stalls", "longest_stall_ms")
 CYCLICTEST_MAX_US = 10000
 STALL_US = 1000.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _pct(values, q):
@@ -79,7 +72,9 @@ def run_loop_bench(seconds: float, config: str | None = None, settings: list[str
     from mrairc_rt.service import rt  # noqa: PLC0415
 
     log = log or (lambda m: None)
-    cmd_ep, tel_ep = f"tcp://127.0.0.1:{_free_port()}", f"tcp://127.0.0.1:{_free_port()}"
+    from mrairc_rt.clients.connection import free_tcp_port  # noqa: PLC0415
+
+    cmd_ep, tel_ep = f"tcp://127.0.0.1:{free_tcp_port()}", f"tcp://127.0.0.1:{free_tcp_port()}"
     argv = [sys.executable, "-m", "mrairc_rt.service.daemon", "--command-endpoint", cmd_ep, "--telemetry-endpoint", tel_ep]
     if config:
         argv += ["--config", config]

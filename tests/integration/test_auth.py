@@ -5,7 +5,6 @@ bind without CURVE does not start. No wall-clock time is asserted: waits poll th
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -16,15 +15,10 @@ import pytest
 from mrairc_rt.clients.client import Client, DaemonAuthError, DaemonError, DaemonTimeout, TelemetrySubscriber
 
 from mrairc_rt.clients.recorder import read_recording
+from mrairc_rt.clients.connection import free_tcp_port as free_port
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess:

@@ -15,18 +15,11 @@ import numpy as np
 import pytest
 
 from mrairc_rt.clients.recorder import read_recording
+from mrairc_rt.clients.connection import free_tcp_port as free_port
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
 LIVENESS_S = 60.0
-
-
-def free_port() -> int:
-    import socket  # noqa: PLC0415
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def console_script(name: str) -> str:

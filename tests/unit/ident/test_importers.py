@@ -5,7 +5,8 @@ imported and fitted: the first mode within the identification targets. Ambiguous
 
 from __future__ import annotations
 
-import math
+import importlib.util
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,18 +15,17 @@ from scipy.io import savemat
 from mrairc_rt.ident.fit import fit_modal, fit_second_order
 from mrairc_rt.ident.importers import load_frf, write_frf
 
-S2, XI, WN = 0.5 * (2 * np.pi * 500) ** 2, 0.0125, 2 * np.pi * 500  # first mode: 500 Hz, 32 dB peak
-MODES = ((1400.0, 0.01, 0.03), (3100.0, 0.015, 0.01))
+# the multi-mode stage of scripts/synthetic_frf.py (docs/method.md 6.7): first mode 500 Hz, 32 dB peak; modes at
+# 1.4 and 3.1 kHz; 1 % complex noise. One definition for the script and these tests.
+_spec = importlib.util.spec_from_file_location("synthetic_frf", Path(__file__).resolve().parents[3] / "scripts"
+                                               / "synthetic_frf.py")
+_syn = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_syn)
+S2, XI, WN, MODES = _syn.S2, _syn.XI, _syn.WN, _syn.MODES
 
 
 def _response(w_rad_s, noise=0.01, seed=0):
-    s = 1j * np.asarray(w_rad_s, float)
-    h = S2 / (s * s + 2 * XI * WN * s + WN * WN)
-    for fm, xm, gm in MODES:
-        wm = 2 * np.pi * fm
-        h = h + gm * wm * wm / (s * s + 2 * xm * wm * s + wm * wm)
-    rng = np.random.default_rng(seed)
-    return h * (1 + noise * (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size)) / math.sqrt(2))
+    return _syn.response(np.asarray(w_rad_s, float) / (2 * np.pi), noise, seed)
 
 
 F_HZ = np.arange(0.0, 4000.0, 0.5)
