@@ -603,22 +603,18 @@ def main(args) -> int:
     cfg = load_config(args.config)
     out = Path(args.out)
     try:
-        res = _run(args, cfg, out)
+        res = tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
+                   state_path=Path(args.state) if args.state else None, quiet=args.quiet,
+                   schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None,
+                   objective=args.objective, schedule_only=args.schedule_only)
     except SchedulerUnreachable as e:
         print(f"mrairc-rt tune: error: {e}", file=sys.stderr)
         return 4
-    return _report(args, res)
+    return _report(args, res, out)
 
 
-def _run(args, cfg, out: Path) -> dict:
-    return tune(cfg, out, n_random=args.scenarios, seed=args.seed, scheduler=args.scheduler, workers=args.workers,
-               state_path=Path(args.state) if args.state else None, quiet=args.quiet,
-               schedule_mode=args.schedule, schedule_out=Path(args.schedule_out) if args.schedule_out else None,
-               objective=args.objective, schedule_only=args.schedule_only)
-
-
-def _report(args, res: dict) -> int:
-    out = Path(args.out)
+def _report(args, res: dict, out: Path) -> int:
+    """Print what ``tune`` did (JSON with --json)."""
     if args.schedule_only:
         if args.json:
             from mrairc_rt.argtypes import _json
